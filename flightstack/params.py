@@ -1,0 +1,146 @@
+"""The flight stack's parameter schema: one frozen dataclass per block.
+
+``flightstack/params.toml`` holds every value with its source; it is validated
+once at start (:func:`load_params`) and the blocks receive their own section.
+The same schema serves the MAVLink parameter protocol later. The autopilot's
+picture of the vehicle (``[vehicle]``) is its own configuration, as on a real
+autopilot; a test checks it against the simulator's default airframe.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from protocols.schema import ConfigError, load_file, param
+
+DEFAULT_PARAMS = Path(__file__).with_name("params.toml")
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    mass_kg: float = param(unit="kg", min=0.05, max=50.0, doc="nominal mass m")
+    J_B_kgm2: tuple[tuple[float, ...], ...] = param(
+        unit="kg m^2", length=3, doc="nominal inertia about the geometric centre"
+    )
+    d_x_m: float = param(unit="m", min=0.01, max=2.0, doc="rotor distance from x_B")
+    d_y_m: float = param(unit="m", min=0.01, max=2.0, doc="rotor distance from y_B")
+    c_tau_m: float = param(unit="m", min=0.0, max=0.2, doc="rotor drag-torque constant")
+    f_min_N: float = param(unit="N", min=0.0, max=100.0, doc="lowest rotor thrust")
+    f_max_N: float = param(unit="N", min=0.1, max=200.0, doc="highest rotor thrust")
+    sigma_a_s: float = param(unit="s", min=1e-4, max=1.0, doc="rotor time constant (eq. 7)")
+    g_m_s2: float = param(unit="m/s^2", min=9.0, max=10.0, doc="gravity magnitude g")
+
+    def validate(self) -> None:
+        if self.f_min_N >= self.f_max_N:
+            raise ConfigError("vehicle.f_min_N: must be below f_max_N")
+        if np.linalg.eigvalsh(self.J_B).min() <= 0:
+            raise ConfigError("vehicle.J_B_kgm2: must be positive definite")
+
+    @cached_property
+    def J_B(self) -> np.ndarray:
+        return np.asarray(self.J_B_kgm2, dtype=float)
+
+    @cached_property
+    def G(self) -> np.ndarray:
+        """Control-effectiveness matrix G of eq. 6: [T, tau_B] = G f."""
+        dx, dy, c = self.d_x_m, self.d_y_m, self.c_tau_m
+        return np.array(
+            [[1.0, 1.0, 1.0, 1.0], [-dy, -dy, dy, dy], [-dx, dx, dx, -dx], [-c, c, -c, c]]
+        )
+
+
+@dataclass(frozen=True)
+class NmpcParams:
+    horizon_s: float = param(unit="s", min=0.1, max=5.0, doc="prediction horizon H_t")
+    nodes: int = param(unit="", min=2, max=100, doc="shooting nodes N; delta_t = H_t / N")
+    Q_p: tuple[float, ...] = param(unit="1/m^2", length=3, min=0.0, doc="position weight Q_p")
+    Q_q: tuple[float, ...] = param(unit="1", length=3, min=0.0, doc="attitude weight Q_q on vec(q_e)")
+    Q_v: tuple[float, ...] = param(unit="s^2/m^2", length=3, min=0.0, doc="velocity weight Q_v")
+    Q_omega: tuple[float, ...] = param(unit="s^2", length=3, min=0.0, doc="body-rate weight")
+    R_T: float = param(unit="1/N^2", min=0.0, doc="weight on T_d - T_ref")
+    R_omega: tuple[float, ...] = param(unit="s^2", length=3, min=0.0, doc="weight on omega_c")
+    T_min_N: float = param(unit="N", min=0.0, max=500.0, doc="lower bound on T_d")
+    T_max_N: float = param(unit="N", min=0.1, max=500.0, doc="upper bound on T_d")
+    omega_c_max: tuple[float, ...] = param(
+        unit="rad/s", length=3, min=0.1, max=50.0, doc="symmetric bound on omega_c"
+    )
+    sigma_rate_s: float = param(
+        unit="s", min=1e-3, max=1.0, doc="time constant sigma_rate of the rate model (eq. 12)"
+    )
+    qp_solver: str = param(unit="", doc="casadi QP solver of the RTI step")
+    codegen: bool = param(unit="", doc="compile the RTI step to C when a compiler is present")
+
+    def validate(self) -> None:
+        if self.T_min_N >= self.T_max_N:
+            raise ConfigError("nmpc.T_min_N: must be below T_max_N")
+
+
+@dataclass(frozen=True)
+class ThrustMracParams:
+    Gamma_t: float = param(unit="1/(N^2 s)", min=0.0, max=1e3, doc="adaptation rate Gamma_t")
+    L_t: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="error-feedback gain L_t (diagonal)"
+    )
+    k_t_min: float = param(unit="1", min=0.01, max=10.0, doc="projection bound, lower")
+    k_t_max: float = param(unit="1", min=0.01, max=10.0, doc="projection bound, upper")
+    k_t_init: float = param(unit="1", min=0.01, max=10.0, doc="initial k_t")
+
+    def validate(self) -> None:
+        if not self.k_t_min <= self.k_t_init <= self.k_t_max:
+            raise ConfigError("thrust_mrac.k_t_init: must lie in [k_t_min, k_t_max]")
+
+
+@dataclass(frozen=True)
+class RateMracParams:
+    K_omega: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="reference-model gain K_omega (diagonal)"
+    )
+    L_omega: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="error-feedback gain L_omega (diagonal)"
+    )
+    K_p: tuple[float, ...] = param(
+        unit="N m s", length=3, min=0.0, max=100.0, doc="proportional gain K_p (diagonal)"
+    )
+    Gamma_omega: tuple[float, ...] = param(
+        unit="mixed", length=8, min=0.0, max=1e3, doc="adaptation rates of gamma (diagonal)"
+    )
+    mu: float = param(unit="1", min=0.0, max=100.0, doc="e-modification gain mu (eq. 24)")
+    gamma_min: tuple[float, ...] = param(unit="mixed", length=8, doc="lower bounds on gamma")
+    gamma_max: tuple[float, ...] = param(unit="mixed", length=8, doc="upper bounds on gamma")
+
+    def validate(self) -> None:
+        if any(lo >= hi for lo, hi in zip(self.gamma_min, self.gamma_max, strict=True)):
+            raise ConfigError("rate_mrac.gamma_min: every bound must be below gamma_max")
+
+
+@dataclass(frozen=True)
+class AllocationParams:
+    Q_f: tuple[float, ...] = param(
+        unit="mixed", length=4, min=0.0, doc="weights on the wrench error [T, tau_x, tau_y, tau_z]"
+    )
+    R_f: float = param(unit="1/N^2", min=0.0, doc="weight on rotor thrusts u")
+
+
+@dataclass(frozen=True)
+class CascadeParams:
+    nmpc_rate_hz: float = param(unit="Hz", min=10.0, max=1000.0, doc="NMPC rate (outputs held)")
+    inner_rate_hz: float = param(unit="Hz", min=50.0, max=4000.0, doc="MRAC + allocation rate")
+
+
+@dataclass(frozen=True)
+class FlightParams:
+    vehicle: VehicleParams
+    nmpc: NmpcParams
+    thrust_mrac: ThrustMracParams
+    rate_mrac: RateMracParams
+    allocation: AllocationParams
+    cascade: CascadeParams
+
+
+def load_params(path: str | Path | None = None) -> FlightParams:
+    """Load and validate the flight stack's parameter file (the shipped one when None)."""
+    return load_file(FlightParams, DEFAULT_PARAMS if path is None else path)
