@@ -100,7 +100,8 @@ def load(cls: type[T], table: dict[str, Any], where: str = "") -> T:
     prefix = f"{where}." if where else ""
     unknown = sorted(set(table) - names)
     if unknown:
-        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (allowed: {', '.join(sorted(names))})")
+        allowed = ", ".join(sorted(names))
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (allowed: {allowed})")
     missing = [f.name for f in dataclasses.fields(cls) if f.name not in table]
     if missing:
         raise ConfigError(f"{prefix}{missing[0]}: missing key")

@@ -1,0 +1,224 @@
+"""The simulated world: vehicle, payload and sensors stepped together.
+
+Physics runs at ``physics.dt_s`` (RK4, 0.5 ms) with rotor commands held
+between samples; sensors are sampled every ``steps_per_sample`` steps.
+Time is an integer step count times dt, so sample times are exact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import dynamics as dyn
+from .airframe import Airframe
+from .config import SimParams
+from .payload import (
+    ImpactResult,
+    MassProperties,
+    attached,
+    fall_time,
+    impact,
+    unloaded,
+)
+from .rotation import quat_to_rot
+from .scenario import PayloadDrop, Scenario
+from .sensors import Sensors, SensorSample
+
+
+@dataclass(frozen=True, slots=True)
+class Truth:
+    t: float
+    p_W: np.ndarray
+    q_WB: np.ndarray
+    v_W: np.ndarray
+    omega_B: np.ndarray
+    f_rotor: np.ndarray  # actual rotor thrusts, N
+    u_rotor: np.ndarray  # held rotor commands, N
+    payload_state: str  # "none", "falling", "attached"
+    payload_p_W: np.ndarray  # payload position (NaN when none)
+    mass_kg: float  # current total mass
+
+
+@dataclass(frozen=True, slots=True)
+class ImpactEvent:
+    t: float
+    drop: PayloadDrop
+    result: ImpactResult
+    mass: MassProperties
+
+
+class Simulation:
+    def __init__(self, airframe: Airframe, params: SimParams, scenario: Scenario):
+        self.airframe = airframe
+        self.params = params
+        self.scenario = scenario
+        ph = params.physics
+        self.dt = ph.dt_s
+        self.g = ph.g_m_s2
+        self.model = ph.model
+        self.steps_per_sample = ph.steps_per_sample
+        self.stepper = dyn.Stepper(ph.model, ph.dt_s)
+        self.sensors = Sensors(params.sensors, scenario.seed)
+        self.k = 0
+        self.mass = unloaded(airframe.mass_kg, airframe.J_B)
+        self._set_mass(self.mass)
+        p, q, v, w, T = scenario.initial_state(airframe.mass_kg, self.g)
+        x = self.stepper.x
+        x[dyn.P_W], x[dyn.Q_WB], x[dyn.V_W], x[dyn.OMEGA_B] = p, q, v, w
+        x[dyn.F_ROT] = np.clip(T / 4.0, airframe.f_min_N, airframe.f_max_N)
+        self.stepper.u[:] = x[dyn.F_ROT]
+        # Payload: pending drop, falling particle, attached.
+        self._drop: PayloadDrop | None = None
+        self._k_release = self._k_impact = -1
+        self.payload_state = "none"
+        self.payload_p_W = np.full(3, np.nan)
+        self.payload_v_W = np.zeros(3)
+        self.impact_event: ImpactEvent | None = None
+        if scenario.payload is not None:
+            self.schedule_drop(scenario.payload)
+
+    # -- time -------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    # -- payload ----------------------------------------------------------
+    def schedule_drop(self, drop: PayloadDrop) -> float:
+        """Schedule a payload to fall from rest h_P above the impact point and hit at
+        t_impact. Returns the impact time actually used (on the physics grid)."""
+        if self.payload_state != "none" or self._drop is not None:
+            raise ValueError("a payload is already falling or attached")
+        drop.check(self.airframe.cylinder_radius_m)
+        k_imp = round(drop.impact_time_s / self.dt)
+        if k_imp <= self.k:
+            raise ValueError(f"impact time {drop.impact_time_s} s is not in the future")
+        self._drop = drop
+        self._k_impact = k_imp
+        self._t_release = drop.impact_time_s - fall_time(drop.height_m, self.g)
+        self._k_release = max(self.k, math.ceil(self._t_release / self.dt - 1e-9))
+        return k_imp * self.dt
+
+    def _r_BP(self) -> np.ndarray:
+        x, y = self._drop.point_B
+        return np.array([x, y, 0.0])
+
+    def _contact_point_W(self) -> tuple[np.ndarray, np.ndarray]:
+        x = self.stepper.x
+        R = quat_to_rot(x[dyn.Q_WB])
+        r_W = R @ self._r_BP()
+        p = x[dyn.P_W] + r_W
+        v = x[dyn.V_W] + R @ np.cross(x[dyn.OMEGA_B], self._r_BP())
+        return p, v
+
+    def _release(self) -> None:
+        """Place the payload at rest (or with the fall speed it would have if
+        released earlier) above where the impact point will be at t_impact."""
+        drop = self._drop
+        t_left = (self._k_impact - self.k) * self.dt
+        p_c, v_c = self._contact_point_W()
+        t_fallen = self.t - self._t_release
+        g = self.g
+        # Free fall from rest at t_release: v_z = -g t', z = h - g t'^2 / 2 above the
+        # predicted contact point (contact point extrapolated at its velocity).
+        target = p_c + v_c * t_left
+        self.payload_p_W = target + np.array([0.0, 0.0, drop.height_m - 0.5 * g * t_fallen**2])
+        self.payload_v_W = np.array([0.0, 0.0, -g * t_fallen])
+        self.payload_state = "falling"
+
+    def _fall_step(self) -> None:
+        # Exact for constant acceleration (what RK4 gives too).
+        h, g = self.dt, self.g
+        self.payload_p_W = self.payload_p_W + self.payload_v_W * h + np.array(
+            [0.0, 0.0, -0.5 * g * h * h]
+        )
+        self.payload_v_W = self.payload_v_W + np.array([0.0, 0.0, -g * h])
+
+    def _impact(self) -> None:
+        drop = self._drop
+        x = self.stepper.x
+        af = self.airframe
+        res = impact(
+            self.mass.mass_kg,
+            self.mass.J_S_B,
+            drop.mass_kg,
+            self._r_BP(),
+            x[dyn.Q_WB].copy(),
+            x[dyn.V_W].copy(),
+            x[dyn.OMEGA_B].copy(),
+            self.payload_v_W.copy(),
+        )
+        x[dyn.V_W] += res.dv_W  # eq. 8
+        x[dyn.OMEGA_B] += res.domega_B  # eq. 9
+        self.mass = attached(af.mass_kg, af.J_B, drop.mass_kg, self._r_BP())
+        self._set_mass(self.mass)
+        self.impact_event = ImpactEvent(self.t, drop, res, self.mass)
+        self.payload_state = "attached"
+
+    def _set_mass(self, m: MassProperties) -> None:
+        af = self.airframe
+        dyn.pack_params(m.mass_kg, m.J_S_B, m.r_BM_B, af.d_x_m, af.d_y_m, af.c_tau_m,
+                        af.sigma_a_s, self.g, self.model, out=self.stepper.P)
+
+    # -- stepping ---------------------------------------------------------
+    def set_command(self, u_rotor_N: np.ndarray) -> None:
+        """Hold rotor thrust commands (N), clipped to the rotor's range; NaN -> minimum."""
+        u = np.asarray(u_rotor_N, dtype=float)
+        u = np.where(np.isfinite(u), u, self.airframe.f_min_N)
+        self.stepper.u[:] = np.clip(u, self.airframe.f_min_N, self.airframe.f_max_N)
+
+    def step(self) -> None:
+        """One physics step, then the payload events that fall at its end."""
+        if self.payload_state == "falling":
+            self._fall_step()
+        self.stepper.step()
+        self.k += 1
+        if self._drop is not None:
+            if self.payload_state == "none" and self.k >= self._k_release:
+                self._release()
+            if self.k == self._k_impact:
+                self._impact()
+                self._drop = None
+
+    def advance(self, u_rotor_N: np.ndarray | None = None, n_steps: int | None = None) -> None:
+        """Hold the command for one sample period (or n_steps physics steps)."""
+        if u_rotor_N is not None:
+            self.set_command(u_rotor_N)
+        for _ in range(self.steps_per_sample if n_steps is None else n_steps):
+            self.step()
+            if self.payload_state == "attached":
+                self.payload_p_W = self._attached_point_W()
+
+    def _attached_point_W(self) -> np.ndarray:
+        x = self.stepper.x
+        x_, y_ = self.impact_event.drop.point_B
+        return x[dyn.P_W] + quat_to_rot(x[dyn.Q_WB]) @ np.array([x_, y_, 0.0])
+
+    # -- outputs ----------------------------------------------------------
+    def truth(self) -> Truth:
+        x = self.stepper.x
+        return Truth(
+            t=self.t,
+            p_W=x[dyn.P_W].copy(),
+            q_WB=x[dyn.Q_WB].copy(),
+            v_W=x[dyn.V_W].copy(),
+            omega_B=x[dyn.OMEGA_B].copy(),
+            f_rotor=x[dyn.F_ROT].copy(),
+            u_rotor=self.stepper.u.copy(),
+            payload_state=self.payload_state,
+            payload_p_W=self.payload_p_W.copy(),
+            mass_kg=self.mass.mass_kg,
+        )
+
+    def sample(self) -> SensorSample:
+        """Noisy odometry and IMU at the current time."""
+        x = self.stepper.x
+        a_W = self.stepper.derivative()[dyn.V_W]
+        return self.sensors.sample(self.t, x[dyn.P_W], x[dyn.Q_WB], x[dyn.V_W],
+                                   x[dyn.OMEGA_B], a_W, self.g)
+
+    @property
+    def diverged(self) -> bool:
+        return not bool(np.all(np.isfinite(self.stepper.x)))
