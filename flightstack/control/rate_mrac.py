@@ -1,0 +1,183 @@
+"""Angular-rate MRAC: body torque for an unknown inertia and CoM offset (eqs. 18-24).
+
+The paper (Sec. III-C), equation numbers as the compiled paper counts them:
+
+    omega_m' = K_omega (omega_d - omega_m) + L_omega (omega - omega_m)   (eq. 18)
+    gamma*   = [J_S11, J_S22, J_S33, J_S12, J_S23, J_S13, tau_CoM1, tau_CoM2]  (eq. 19)
+    J_S omega' = tau_a + tau_CoM     (simplified model, omega x J omega dropped)  (eq. 20)
+    phi      = K_omega (omega - omega_d),  varphi^T (3x8) below                   (eq. 21)
+    gamma'   = Gamma_omega varphi e_omega,  e_omega = omega - omega_m             (eq. 22)
+    tau_a    = -varphi^T gamma - K_p e_omega                                      (eq. 23)
+    gamma'   = Gamma_omega varphi e_omega - mu ||e_omega|| gamma   (e-modification, eq. 24)
+
+varphi^T of eq. 21 checked entry by entry against J_S phi + [tau1, tau2, 0] for
+gamma = [J11, J22, J33, J12, J23, J13, tau1, tau2] (J_S symmetric):
+
+    row 1: J11 phi1 + J12 phi2 + J13 phi3 + tau1 -> [phi1, 0, 0, phi2, 0, phi3, 1, 0]
+    row 2: J12 phi1 + J22 phi2 + J23 phi3 + tau2 -> [0, phi2, 0, phi1, phi3, 0, 0, 1]
+    row 3: J13 phi1 + J23 phi2 + J33 phi3        -> [0, 0, phi3, 0, phi2, phi1, 0, 0]
+
+The printed matrix is right (tests/unit/test_rate_mrac.py checks it numerically).
+
+Sign check against the proof of Theorem 2 (Appendix). From eqs. 18 and 20, with
+omega_d - omega_m = e_omega - (omega - omega_d):
+
+    J_S e_omega' = -J_S (K_omega + L_omega) e_omega + tau_a + J_S phi + tau_CoM
+                 = -J_S (K_omega + L_omega) e_omega + tau_a + varphi^T gamma*
+
+and with eq. 23, J_S e_omega' = -J_S (K_omega + L_omega) e_omega - K_p e_omega
+- varphi^T gamma~, gamma~ = gamma - gamma*. For V = 1/2 e^T J_S e + 1/2 gamma~^T
+Gamma^-1 gamma~,
+
+    V' = -e^T J_S (K_omega + L_omega) e - e^T K_p e
+         - e^T varphi^T gamma~ + gamma~^T Gamma_omega^-1 gamma',
+
+so gamma' = +Gamma_omega varphi e_omega (eq. 22) cancels the cross term: the sign is
+right. Slips in the proof, none of which changes the code: (a) V' is negative
+semi-definite ("< 0" in the paper; gamma~ does not appear), hence Barbalat and no
+parameter convergence without excitation, as the paper says; (b) e^T J_S K e > 0
+needs the symmetric part of J_S (K_omega + L_omega) positive definite, which holds
+for equal gains on the three axes (as in params.toml) but not for every diagonal
+K, L with a non-diagonal J_S; (c) "varphi_eta" in eq. 42 is varphi_omega; (d) the
+text says the cross product of "(smodel_3)", it is eq. 11 (smodel_4).
+
+Deliberate deviations from the paper (../shared/notes/control-pitfalls.md):
+
+1. e-modification towards the nominal vehicle, not towards zero. The paper's
+   -mu ||e|| gamma decays every estimate to 0 (inertia 0 -> loss of control).
+   Here gamma = gamma_0 + delta_gamma with gamma_0 = [J11, J22, J33, J12, J23,
+   J13 of the nominal J_B, 0, 0], and eq. 24 acts on the deviation:
+
+       delta_gamma' = Gamma_omega varphi e_omega - mu ||e_omega|| delta_gamma
+
+   (gamma_0 is constant, so the adaptive term is eq. 22 unchanged.)
+2. Bounds: every entry of gamma is kept in [gamma_min, gamma_max] (params) by
+   clipping after each step (the discrete projection operator); the inertia
+   terms otherwise drift on rate noise and spike at impact.
+3. freeze=True holds gamma (no adaptation, no e-mod decay) while the reference
+   model keeps running, for use while the allocation saturates: the torque the
+   vehicle got is then not tau_a, and adapting on it winds the estimates up.
+
+Discretisation at the inner-loop step dt:
+- omega_m: the K_omega term as the exact first-order lag towards the held
+  omega_d, the L_omega term as the exact decay of the observer error:
+      omega_m[k+1] = omega_m + (1 - e^{-K dt})(omega_d - omega_m) + (1 - e^{-L dt}) e_omega
+  (stable for any dt: the two factors are in [0, 1)).
+- delta_gamma: the adaptive term by forward Euler, the e-mod decay exactly,
+      delta[k+1] = exp(-mu ||e|| dt) delta + dt Gamma varphi e,  then clipped.
+
+omega_m starts at the first measured omega after reset. Non-finite inputs skip
+the state update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightstack.params import RateMracParams, VehicleParams
+
+NGAMMA = 8  # [J11, J22, J33, J12, J23, J13, tau_CoM1, tau_CoM2]
+
+
+def varphi_T(phi: np.ndarray) -> np.ndarray:
+    """The 3x8 representation matrix varphi^T of eq. 21: varphi^T gamma = J phi + [t1, t2, 0]."""
+    p1, p2, p3 = phi
+    return np.array(
+        [
+            [p1, 0.0, 0.0, p2, 0.0, p3, 1.0, 0.0],
+            [0.0, p2, 0.0, p1, p3, 0.0, 0.0, 1.0],
+            [0.0, 0.0, p3, 0.0, p2, p1, 0.0, 0.0],
+        ]
+    )
+
+
+def gamma_of(J: np.ndarray, tau_CoM: np.ndarray | None = None) -> np.ndarray:
+    """gamma of eq. 19 for an inertia J (3x3, symmetric) and gravity torque tau_CoM."""
+    t = np.zeros(3) if tau_CoM is None else np.asarray(tau_CoM, dtype=float)
+    return np.array([J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[1, 2], J[0, 2], t[0], t[1]])
+
+
+@dataclass(frozen=True, slots=True)
+class RateMracOutput:
+    tau_a_B: np.ndarray  # adaptive torque command, N m (body) (eq. 23)
+    # (8,) estimate used for tau_a: [J11, J22, J33, J12, J23, J13 (kg m^2), tau1, tau2 (N m)]
+    gamma: np.ndarray
+    omega_m_B: np.ndarray  # reference-model rate at this sample, rad/s (body)
+    e_omega_B: np.ndarray  # tracking error omega - omega_m, rad/s (body)
+    phi: np.ndarray  # K_omega (omega - omega_d), rad/s^2 (body)
+
+
+class RateMrac:
+    """Angular-rate MRAC of eqs. 18-24, e-modification towards the nominal gamma_0, bounded."""
+
+    def __init__(self, params: RateMracParams, vehicle: VehicleParams) -> None:
+        self.params = params
+        self.K_omega = np.asarray(params.K_omega, dtype=float)  # diagonals, 1/s
+        self.L_omega = np.asarray(params.L_omega, dtype=float)
+        self.K_p = np.asarray(params.K_p, dtype=float)  # N m s
+        self.Gamma_omega = np.asarray(params.Gamma_omega, dtype=float)  # (8,)
+        self.mu = float(params.mu)
+        self.gamma_min = np.asarray(params.gamma_min, dtype=float)
+        self.gamma_max = np.asarray(params.gamma_max, dtype=float)
+        self._dt = None  # step of the cached reference-model factors
+        # gamma_0: the nominal vehicle, no CoM offset (deviation 1 above)
+        self.gamma_0 = gamma_of(vehicle.J_B)
+        if np.any(self.gamma_0 < self.gamma_min) or np.any(self.gamma_0 > self.gamma_max):
+            raise ValueError("rate_mrac: the nominal gamma_0 lies outside [gamma_min, gamma_max]")
+        self.reset()
+
+    def reset(self) -> None:
+        """gamma back to gamma_0; omega_m is re-initialised from the next measured omega."""
+        self.delta_gamma = np.zeros(NGAMMA)
+        self.omega_m_B = np.zeros(3)
+        self._started = False
+
+    @property
+    def gamma(self) -> np.ndarray:
+        """Current estimate gamma = gamma_0 + delta_gamma."""
+        return self.gamma_0 + self.delta_gamma
+
+    def step(
+        self, omega_d_B: np.ndarray, omega_B: np.ndarray, dt: float, freeze: bool = False
+    ) -> RateMracOutput:
+        """One inner-loop sample: omega_d from the NMPC, omega measured (both body).
+
+        Returns tau_a with gamma held over [t, t + dt), then advances omega_m and,
+        unless freeze, gamma to t + dt.
+        """
+        omega_d_B = np.asarray(omega_d_B, dtype=float)
+        omega_B = np.asarray(omega_B, dtype=float)
+        finite = bool(np.isfinite(omega_d_B).all() and np.isfinite(omega_B).all())
+        if not self._started and finite:
+            self.omega_m_B = omega_B.copy()  # start on the measured rate: e_omega = 0
+            self._started = True
+
+        omega_m_B = self.omega_m_B
+        gamma = self.gamma_0 + self.delta_gamma
+        e_omega_B = omega_B - omega_m_B  # e_omega = omega - omega_m
+        phi = self.K_omega * (omega_B - omega_d_B)  # eq. 21: phi = K_omega (omega - omega_d)
+        vphi_T = varphi_T(phi)
+        tau_a_B = -vphi_T @ gamma - self.K_p * e_omega_B  # eq. 23: tau_a = -varphi^T gamma - K_p e
+
+        if finite and dt > 0.0:
+            if not freeze:
+                # eq. 24 on the deviation: delta' = Gamma varphi e - mu ||e|| delta
+                decay = np.exp(-self.mu * float(np.linalg.norm(e_omega_B)) * dt)
+                delta = decay * self.delta_gamma + dt * self.Gamma_omega * (vphi_T.T @ e_omega_B)
+                # projection: gamma_min <= gamma_0 + delta <= gamma_max
+                gamma_new = np.minimum(
+                    np.maximum(self.gamma_0 + delta, self.gamma_min), self.gamma_max
+                )
+                self.delta_gamma = gamma_new - self.gamma_0
+            # eq. 18: omega_m' = K_omega (omega_d - omega_m) + L_omega (omega - omega_m)
+            if dt != self._dt:  # 1 - exp(-K dt), 1 - exp(-L dt), cached for the fixed step
+                self._dt = dt
+                self._c_K = -np.expm1(-self.K_omega * dt)
+                self._c_L = -np.expm1(-self.L_omega * dt)
+            self.omega_m_B = omega_m_B + self._c_K * (omega_d_B - omega_m_B) + self._c_L * e_omega_B
+
+        return RateMracOutput(
+            tau_a_B=tau_a_B, gamma=gamma, omega_m_B=omega_m_B, e_omega_B=e_omega_B, phi=phi
+        )
