@@ -86,7 +86,9 @@ class ThrustMrac:
         self.v_m_W = np.zeros(3)
         self._started = False
 
-    def step(self, T_d: float, z_B_W: np.ndarray, v_W: np.ndarray, dt: float) -> ThrustMracOutput:
+    def step(
+        self, T_d: float, z_B_W: np.ndarray, v_W: np.ndarray, dt: float, freeze: bool = False
+    ) -> ThrustMracOutput:
         """One inner-loop sample: T_d from the NMPC, z_B (in W) and v_W measured.
 
         Returns T_a = k_t T_d with the gain held over [t, t + dt), then advances
@@ -111,7 +113,8 @@ class ThrustMrac:
             k_t_dot = -self.Gamma_t * float(e_v_W @ t_d_W)
             if (k_t <= self.k_t_min and k_t_dot < 0.0) or (k_t >= self.k_t_max and k_t_dot > 0.0):
                 k_t_dot = 0.0
-            self.k_t = min(max(k_t + dt * k_t_dot, self.k_t_min), self.k_t_max)
+            if not freeze:  # freeze: hold k_t, keep the reference model running
+                self.k_t = min(max(k_t + dt * k_t_dot, self.k_t_min), self.k_t_max)
             # eq. 16: v_m' = T_d z_B / m + g + L_t (v - v_m), discretised as above
             a_m_W = t_d_W / self.m + self.g_W
             if dt != self._dt:  # 1 - exp(-L_t dt), cached for the fixed step

@@ -50,3 +50,19 @@ def test_bad_arguments_get_one_line_and_exit_2(args, words):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], r.stderr
     assert r.stdout == ""
+
+
+def test_flightstack_params_lists_and_validates(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "flightstack.cli", "params", "--json"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    rows = {row["name"]: row for row in json.loads(r.stdout)}
+    assert rows["nmpc.nodes"]["value"] == 20
+    assert rows["vehicle.mass_kg"]["unit"] == "kg"
+    bad = tmp_path / "p.toml"
+    from flightstack.params import DEFAULT_PARAMS
+
+    bad.write_text(DEFAULT_PARAMS.read_text().replace("nodes = 20", "nodes = 0"))
+    r = subprocess.run([sys.executable, "-m", "flightstack.cli", "params", "--params", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "nmpc.nodes" in r.stderr
