@@ -58,7 +58,9 @@ class NmpcParams:
     horizon_s: float = param(unit="s", min=0.1, max=5.0, doc="prediction horizon H_t")
     nodes: int = param(unit="", min=2, max=100, doc="shooting nodes N; delta_t = H_t / N")
     Q_p: tuple[float, ...] = param(unit="1/m^2", length=3, min=0.0, doc="position weight Q_p")
-    Q_q: tuple[float, ...] = param(unit="1", length=3, min=0.0, doc="attitude weight Q_q on vec(q_e)")
+    Q_q: tuple[float, ...] = param(
+        unit="1", length=3, min=0.0, doc="attitude weight Q_q on vec(q_e)"
+    )
     Q_v: tuple[float, ...] = param(unit="s^2/m^2", length=3, min=0.0, doc="velocity weight Q_v")
     Q_omega: tuple[float, ...] = param(unit="s^2", length=3, min=0.0, doc="body-rate weight")
     R_T: float = param(unit="1/N^2", min=0.0, doc="weight on T_d - T_ref")
@@ -73,6 +75,9 @@ class NmpcParams:
     )
     qp_solver: str = param(unit="", doc="casadi QP solver of the RTI step")
     codegen: bool = param(unit="", doc="compile the RTI step to C when a compiler is present")
+    cold_start_iterations: int = param(
+        unit="", min=1, max=100, doc="Gauss-Newton iterations at most on a cold start (first step)"
+    )
 
     def validate(self) -> None:
         if self.T_min_N >= self.T_max_N:
@@ -132,6 +137,78 @@ class CascadeParams:
 
 
 @dataclass(frozen=True)
+class L1Params:
+    """L1-adaptive augmentation of the NMPC (baseline [hanover2021performance]), control/l1.py."""
+
+    A_s_v: tuple[float, ...] = param(
+        unit="1/s", length=3, min=-1e3, max=-1e-3, doc="predictor gain A_s on v (diagonal, < 0)"
+    )
+    A_s_omega: tuple[float, ...] = param(
+        unit="1/s", length=3, min=-1e3, max=-1e-3, doc="predictor gain A_s on omega (diagonal, < 0)"
+    )
+    w_co_thrust: float = param(
+        unit="rad/s", min=0.1, max=1e4, doc="low-pass cut-off of the thrust compensation"
+    )
+    w_co_torque: tuple[float, ...] = param(
+        unit="rad/s", length=3, min=0.1, max=1e4, doc="low-pass cut-offs of the torque compensation"
+    )
+    K_omega: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="nominal body-rate controller gain (diagonal)"
+    )
+    u_l1_max: tuple[float, ...] = param(
+        unit="N, N m", length=4, min=0.0, doc="bound on |u_l1| per channel [T, tau_x, tau_y, tau_z]"
+    )
+
+
+@dataclass(frozen=True)
+class NmracParams:
+    """Euler-angle nonlinear MRAC (baseline [maki2020model] kind), control/nmrac.py."""
+
+    K_p_pos: tuple[float, ...] = param(
+        unit="1/s^2", length=3, min=0.0, max=1e3, doc="position-loop proportional gain"
+    )
+    K_d_pos: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="position-loop derivative gain"
+    )
+    tilt_max_rad: float = param(
+        unit="rad", min=0.05, max=1.5, doc="bound on the commanded tilt of the thrust direction"
+    )
+    K_p_att: tuple[float, ...] = param(
+        unit="1/s^2", length=3, min=0.0, max=1e4, doc="attitude reference model K_p (Euler angles)"
+    )
+    K_d_att: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="attitude reference model K_d (Euler angles)"
+    )
+    Lambda: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="composite-error gain: s = e' + Lambda e"
+    )
+    K_s: tuple[float, ...] = param(
+        unit="N m s", length=3, min=0.0, max=100.0, doc="feedback gain on the composite error"
+    )
+    Gamma: tuple[float, ...] = param(
+        unit="mixed", length=8, min=0.0, max=1e3, doc="adaptation rates of theta (diagonal)"
+    )
+    mu: float = param(unit="1", min=0.0, max=100.0, doc="e-modification gain (towards nominal)")
+    theta_min: tuple[float, ...] = param(unit="mixed", length=8, doc="lower bounds on theta")
+    theta_max: tuple[float, ...] = param(unit="mixed", length=8, doc="upper bounds on theta")
+    Gamma_m: float = param(unit="kg s/m^2", min=0.0, max=1e3, doc="mass adaptation rate")
+    L_v: tuple[float, ...] = param(
+        unit="1/s", length=3, min=0.0, max=1e3, doc="error feedback of the velocity reference model"
+    )
+    m_min_kg: float = param(unit="kg", min=0.01, max=100.0, doc="projection bound on m_hat, lower")
+    m_max_kg: float = param(unit="kg", min=0.01, max=100.0, doc="projection bound on m_hat, upper")
+    cos_pitch_min: float = param(
+        unit="1", min=1e-9, max=0.5, doc="|cos pitch| below which W(eta) counts as singular"
+    )
+
+    def validate(self) -> None:
+        if any(lo >= hi for lo, hi in zip(self.theta_min, self.theta_max, strict=True)):
+            raise ConfigError("nmrac.theta_min: every bound must be below theta_max")
+        if self.m_min_kg >= self.m_max_kg:
+            raise ConfigError("nmrac.m_min_kg: must be below m_max_kg")
+
+
+@dataclass(frozen=True)
 class FlightParams:
     vehicle: VehicleParams
     nmpc: NmpcParams
@@ -139,6 +216,8 @@ class FlightParams:
     rate_mrac: RateMracParams
     allocation: AllocationParams
     cascade: CascadeParams
+    l1: L1Params
+    nmrac: NmracParams
 
 
 def load_params(path: str | Path | None = None) -> FlightParams:

@@ -1,0 +1,165 @@
+"""In-process closed loop: sitl physics (2 kHz) + a controller at its rates.
+
+python -m bench.closed_loop --controller dca --scenario static|dynamic
+    [--mass KG --height M | --no-payload] [--seed N] [--duration S]
+    [--model paper|rigid] --json PATH
+
+The same code the processes run: the controller gets each 500 Hz sensor
+sample (noisy odometry) and its rotor commands are held for the next 2 ms of
+physics (lockstep, no computational delay). Metrics on the true state
+against the reference (eqs. 26-27):
+    MAE_v = mean_k ||v_k - v_ref,k||,  MAE_p = mean_k ||p_k - p_ref,k||
+over every sample of the run. ``failed``: NaN, position error over 5 m, or
+tilt past 90 deg (the run stops there).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+
+import numpy as np
+
+from flightstack.control.registry import CONTROLLERS, make_controller
+from flightstack.control.types import Measurement
+from flightstack.params import FlightParams, load_params
+from flightstack.trajectory import Circle, Hover
+from protocols.cli import Parser, nonnegative_float, positive_float
+from sitl.airframe import load_airframe
+from sitl.config import load_sim_params
+from sitl.rotation import tilt_angle
+from sitl.scenario import PayloadDrop, Scenario
+from sitl.sim import Simulation
+
+from .common import stats_ms, write_json
+
+
+def trajectory_for(sc: Scenario):
+    if sc.kind == "static":
+        return Hover(np.array([0.0, 0.0, sc.altitude_m]))
+    return Circle(sc.circle_center_W, sc.circle_radius_m, sc.circle_speed_m_s)
+
+
+def run(
+    controller: str = "dca",
+    scenario: str = "static",
+    mass_kg: float | None = None,
+    height_m: float | None = None,
+    payload: bool = True,
+    seed: int = 0,
+    duration_s: float | None = None,
+    model: str | None = None,
+    params: FlightParams | None = None,
+    trace: bool = False,
+    timings: bool = False,
+) -> dict:
+    af = load_airframe()
+    sp = load_sim_params()
+    if model is not None:
+        sp = dataclasses.replace(sp, physics=dataclasses.replace(sp.physics, model=model))
+    d = sp.scenario
+    drop = None
+    if payload:
+        drop = PayloadDrop(d.payload_mass_kg if mass_kg is None else mass_kg,
+                           d.drop_height_m if height_m is None else height_m,
+                           d.impact_time_s, tuple(d.impact_point_m))
+    kw = {"payload": drop, "seed": seed}
+    if duration_s is not None:
+        kw["duration_s"] = duration_s
+    sc = Scenario.from_defaults(scenario, d, **kw)
+    sim = Simulation(af, sp, sc)
+    params = params or load_params()
+    ctrl = make_controller(controller, params, trajectory_for(sc))
+
+    n_samples = round(sc.duration_s * sp.physics.sample_rate_hz)
+    e_p, e_v, solve, inner = [], [], [], []
+    tr_rows = []
+    failed, reason = False, ""
+    status = None
+    wall0 = time.perf_counter()
+    for _ in range(n_samples):
+        s = sim.sample()
+        meas = Measurement(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B)
+        t0 = time.perf_counter()
+        u, status = ctrl.step(meas)
+        dt_step = time.perf_counter() - t0
+        if status.nmpc_ran:
+            solve.append(status.nmpc_solve_s)
+            inner.append(dt_step - status.nmpc_solve_s)
+        else:
+            inner.append(dt_step)
+        truth = sim.truth()
+        ep = float(np.linalg.norm(truth.p_W - status.p_ref_W))
+        ev = float(np.linalg.norm(truth.v_W - status.v_ref_W))
+        e_p.append(ep)
+        e_v.append(ev)
+        if trace:
+            tr_rows.append(np.concatenate([[truth.t], truth.p_W, truth.v_W, truth.q_WB,
+                                           truth.omega_B, status.p_ref_W, status.v_ref_W, u,
+                                           [status.k_t], status.gamma]))
+        if not np.isfinite(ep + ev) or sim.diverged:
+            failed, reason = True, "NaN"
+        elif ep > 5.0:
+            failed, reason = True, "position error over 5 m"
+        elif tilt_angle(truth.q_WB) > np.pi / 2:
+            failed, reason = True, "tilt past 90 deg"
+        if failed:
+            break
+        sim.advance(u)
+    wall = time.perf_counter() - wall0
+    e_p_a, e_v_a = np.array(e_p), np.array(e_v)
+    ideal = (af.mass_kg + (drop.mass_kg if drop else 0.0)) / af.mass_kg
+    out = {
+        "controller": controller,
+        "scenario": scenario,
+        "model": sp.physics.model,
+        "mass_kg": drop.mass_kg if drop else 0.0,
+        "height_m": drop.height_m if drop else 0.0,
+        "seed": seed,
+        "duration_s": sc.duration_s,
+        "mae_v_cm_s": float(100 * e_v_a.mean()),
+        "mae_p_cm": float(100 * e_p_a.mean()),
+        "rms_p_cm": float(100 * np.sqrt((e_p_a**2).mean())),
+        "max_pos_err_cm": float(100 * e_p_a.max()),
+        "failed": failed,
+        "fail_reason": reason,
+        "t_end_s": float(sim.t),
+        "k_t_final": float(status.k_t) if status else float("nan"),
+        "k_t_ideal": ideal,
+        "gamma_final": [float(g) for g in status.gamma] if status else [],
+        "nmpc_solve_ms": stats_ms(solve) if solve else None,
+        "inner_step_us": {k: v * 1e3 for k, v in stats_ms(inner).items() if k != "n"},
+        "wall_s": wall,
+    }
+    if trace:
+        out["trace"] = np.array(tr_rows)
+    if timings:
+        out["nmpc_solve_s"] = np.array(solve)
+        out["inner_step_s"] = np.array(inner)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = Parser(prog="bench.closed_loop", description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", default="dca", choices=CONTROLLERS)
+    ap.add_argument("--scenario", default="static", choices=("static", "dynamic"))
+    ap.add_argument("--mass", type=positive_float, default=None, help="payload mass, kg")
+    ap.add_argument("--height", type=nonnegative_float, default=None, help="drop height, m")
+    ap.add_argument("--no-payload", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--duration", type=positive_float, default=None)
+    ap.add_argument("--model", choices=("paper", "rigid"), default=None)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    res = run(a.controller, a.scenario, a.mass, a.height, not a.no_payload, a.seed,
+              a.duration, a.model)
+    json.dump(res, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    write_json(a.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

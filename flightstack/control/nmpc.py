@@ -1,0 +1,566 @@
+"""Nonlinear MPC of Sec. III-A as a pure block: one real-time iteration per call.
+
+Model (the paper's eqs. 1-3 with the first-order rate loop of eq. 12 in place
+of eq. 4), state x = [p_W, q_WB, v_W, omega_B] (13), input c_d = [T_d, omega_c_B]:
+
+    p'     = v                                  (eq. 1)
+    q'     = q (x) [0, omega / 2]               (eq. 2)
+    v'     = T z_B / m + g_W,  g_W = [0, 0, -g] (eq. 3)
+    omega' = -(omega - omega_c) / sigma_rate    (eq. 12)
+
+discretised by one explicit RK4 step per interval, delta_t = H_t / N. The
+optimal control problem is eq. 13 with the quaternion error of eq. 14.
+
+Solution method: multiple shooting, Gauss-Newton SQP, real-time iteration
+(RTI): every call linearises once at the warm start (the previous solution
+shifted by the time the reference advanced, last node duplicated; see
+:class:`Nmpc`) with node 0 fixed to the measured state, solves the resulting
+QP once and takes the full step. The first call (and the first after
+:meth:`Nmpc.reset`) iterates to convergence from the reference.
+
+Implementation: the linearisation (an SX function), the QP solver (casadi
+``conic``) and the update form one casadi Function. It is called through
+``Function.buffer()`` on preallocated numpy arrays (about 4 us of Python
+overhead instead of about 40 us with DM conversion). With ``codegen`` the
+whole function is generated as C, compiled with gcc and cached per user
+(:func:`cache_dir`) under a hash of the problem and of this file; when gcc is
+missing or anything fails the uncompiled casadi function (same formulation,
+same solver options) runs instead.
+
+The QP has the OCP structure [u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N] (x_0 is
+eliminated, it is the measurement) that HPIPM's Riccati-based IPM exploits.
+Measured on the 2-core development machine (bench/nmpc_speed.py, N = 20) the
+compiled HPIPM variant is the fastest robust one: about 0.4 ms median and
+0.6 ms p99 per step, Python included (uncompiled HPIPM 0.7 / 1.2 ms; OSQP,
+PIQP, ProxQP 1.1-1.7 ms; qrqp 3.5-4.5 ms median).
+
+Construction may compile (file I/O in the cache directory, about 6 s once per
+problem); :meth:`Nmpc.step` does no I/O and reads no clock; its state is the instance's
+warm start (the compiled HPIPM library reports its status and iteration count
+through two C globals, read right after each call).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from flightstack.params import NmpcParams, VehicleParams
+
+from .types import NU, NX, ReferenceWindow
+
+log = logging.getLogger(__name__)
+
+STATUS_OK = 0
+STATUS_QP_FAILED = 1  # QP solver error, non-finite or inaccurate QP solution
+STATUS_BAD_INPUT = 2  # non-finite or mis-shaped x0 / reference
+STATUS_INTERNAL = 3  # unexpected exception inside step (logged, never raised)
+
+#: QP solvers this block knows, with the casadi options tuned for this QP.
+QP_SOLVERS = ("hpipm", "osqp", "qrqp", "piqp", "proxqp")
+#: Those whose casadi interface supports C code generation.
+CODEGEN_SOLVERS = ("hpipm", "osqp", "qrqp")
+
+# A QP solution counts as valid when its KKT residual (stationarity, linear
+# equalities, bound violation), relative to max(1, |g|_inf, |b|_inf), is below
+# this. Converged solutions are at 1e-9..1e-13 (HPIPM, OSQP polished, qrqp).
+_QP_RES_TOL = 1e-5
+# Levenberg-Marquardt term added to the Gauss-Newton Hessian (keeps it positive
+# definite along the quaternion-norm direction and when some weights are zero).
+_HESS_REG = 1e-8
+# Stop the cold-start iterations once the KKT residual is below this.
+_COLD_KKT_TOL = 1e-6
+# HPIPM replaces infinite bounds by +-_HPIPM_INF. Its exit test on the
+# complementarity residual is never met with the default 1e8 (it then runs to
+# iter_max); 1e4 (m, m/s, rad/s) is far outside anything physical.
+_HPIPM_INF = 1e4
+# -O1: the same speed as -O2 or -O3 -march=native here (HPIPM and BLASFEO are
+# precompiled), in half the compile time (about 6 s).
+_CFLAGS = ("-O1", "-fPIC", "-shared", "-Wl,-Bsymbolic")
+
+
+# --------------------------------------------------------------------------- model
+
+
+def quat_mul(a, b):
+    """Hamilton product a (x) b of [w, x, y, z] quaternions (casadi or numpy 4-vectors)."""
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return [
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ]
+
+
+def model_rhs(x, c, mass: float, g: float, sigma_rate: float):
+    """Continuous model of the NMPC, eqs. 1-3 and 12 (casadi SX/MX or numpy 13-vector).
+
+    Returns the list of the 13 derivatives; wrap with ``ca.vertcat`` or ``np.array``.
+    """
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    wx, wy, wz = x[10], x[11], x[12]
+    T = c[0]
+    # z_B = R(q) e_3 (third column of the rotation matrix of q_WB)
+    zb = [2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), qw * qw - qx * qx - qy * qy + qz * qz]
+    dq = quat_mul([qw, qx, qy, qz], [0, wx, wy, wz])
+    return [
+        x[7], x[8], x[9],  # eq. 1: p' = v
+        0.5 * dq[0], 0.5 * dq[1], 0.5 * dq[2], 0.5 * dq[3],  # eq. 2: q' = q (x) [0, omega/2]
+        T * zb[0] / mass, T * zb[1] / mass, T * zb[2] / mass - g,  # eq. 3: v' = T z_B/m + g_W
+        -(wx - c[1]) / sigma_rate,  # eq. 12: omega' = -(omega - omega_c) / sigma_rate
+        -(wy - c[2]) / sigma_rate,
+        -(wz - c[3]) / sigma_rate,
+    ]  # fmt: skip
+
+
+def _rk4_step(x: ca.SX, c: ca.SX, h: float, mass: float, g: float, sigma: float) -> ca.SX:
+    """f_D of eq. 13: one explicit RK4 step of length h (delta_t).
+
+    The quaternion is normalised on entry and exit, which makes f_D a map on
+    S^3 (the continuous model preserves |q|; this removes RK4's drift and any
+    norm error left at the nodes by the linear SQP step).
+    """
+    q = x[3:7] / ca.norm_2(x[3:7])
+    x = ca.vertcat(x[0:3], q, x[7:13])
+
+    def f(xx):
+        return ca.vertcat(*model_rhs(xx, c, mass, g, sigma))
+
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    qn = xn[3:7] / ca.norm_2(xn[3:7])
+    return ca.vertcat(xn[0:3], qn, xn[7:13])
+
+
+# ------------------------------------------------------------------ QP construction
+
+
+def _qp_options(solver: str, N: int) -> dict:
+    base = {"error_on_fail": False}
+    if solver == "hpipm":
+        # OCP structure: stage 0 has no state (x_0 is eliminated), N has no input.
+        return base | {
+            "N": N,
+            "nx": [0] + [NX] * N,
+            "nu": [NU] * N + [0],
+            "ng": [0] * (N + 1),
+            "inf": _HPIPM_INF,
+            # mu0 = 1 (mode default 10): 2 instead of 3 IPM iterations per RTI
+            # step on the benchmark's circle; 7-9 instead of 4-8 while the
+            # thrust saturates (bench/nmpc_speed.py, tests/unit/test_nmpc.py).
+            "hpipm": {"mode": "speed", "iter_max": 50, "mu0": 1.0},
+        }
+    if solver == "osqp":
+        return base | {
+            "osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6, "polish": True,
+                     "max_iter": 4000},
+        }
+    if solver == "qrqp":
+        return base | {"print_iter": False, "print_header": False, "print_info": False}
+    if solver == "piqp":
+        return base | {"piqp": {"verbose": False}}
+    if solver == "proxqp":
+        return base | {"proxqp": {"verbose": False}}
+    raise ValueError(f"nmpc.qp_solver: unknown solver {solver!r} (known: {', '.join(QP_SOLVERS)})")
+
+
+def _build_rti(p: NmpcParams, veh: VehicleParams, solver: str) -> ca.Function:
+    """The RTI step as one casadi Function.
+
+    rti(x0 (13), X (13 x N+1), U (4 x N), X_ref (13 x N+1), U_ref (4 x N))
+        -> (X+ (13 x N+1), U+ (4 x N), info = [kkt, qp_res])
+
+    X, U is the linearisation point (X[:, 0] is ignored: node 0 is x0), X+, U+
+    the point after the full Gauss-Newton step; kkt is the NLP's KKT residual
+    at the linearisation point (max of stationarity and shooting gaps); qp_res
+    the QP solution's own KKT residual, relative (see _QP_RES_TOL).
+    """
+    N = p.nodes
+    h = p.horizon_s / N
+    m, g = veh.mass_kg, veh.g_m_s2
+    SX, MX = ca.SX, ca.MX
+
+    # Square roots of the diagonal weights: the cost is ||r||^2 with r = sqrt(W) e.
+    sQ = np.sqrt(np.concatenate([p.Q_p, p.Q_q, p.Q_v, p.Q_omega]))
+    sR = np.sqrt(np.concatenate([[p.R_T], p.R_omega]))
+    c_min = np.concatenate([[p.T_min_N], -np.asarray(p.omega_c_max)])
+    c_max = np.concatenate([[p.T_max_N], np.asarray(p.omega_c_max)])
+
+    xs, cs = SX.sym("x", NX), SX.sym("c", NU)
+    f_D = ca.Function("f_D", [xs, cs], [_rk4_step(xs, cs, h, m, g, p.sigma_rate_s)])
+
+    def state_residual(x, xr):
+        # eq. 13 state term ||x - x_ref||_Q^2 with, for the attitude, eq. 14:
+        # vec(q (x) q_ref^-1)^T Q_q vec(q (x) q_ref^-1); q_ref^-1 = conj(q_ref), unit q_ref.
+        q_e = quat_mul(x[3:7], [xr[3], -xr[4], -xr[5], -xr[6]])
+        e = ca.vertcat(x[0:3] - xr[0:3], q_e[1], q_e[2], q_e[3], x[7:13] - xr[7:13])
+        return sQ * e
+
+    x0 = SX.sym("x0", NX)
+    X = SX.sym("X", NX, N + 1)
+    U = SX.sym("U", NU, N)
+    XR = SX.sym("XR", NX, N + 1)
+    UR = SX.sym("UR", NU, N)
+    Xs = ca.horzcat(x0, X[:, 1:])  # node 0 is the measurement (x_0 = x_init, eq. 13)
+
+    w, res, gap, lbw, ubw = [], [], [], [], []
+    for k in range(N):
+        w += [U[:, k], X[:, k + 1]]
+        if k > 0:  # the k = 0 state term is constant (x_0 fixed)
+            res.append(state_residual(Xs[:, k], XR[:, k]))
+        res.append(sR * (U[:, k] - UR[:, k]))  # eq. 13 input term ||c - c_ref||_R^2
+        gap.append(f_D(Xs[:, k], U[:, k]) - Xs[:, k + 1])  # x_{k+1} = f_D(x_k, c_k)
+        lbw += [c_min - U[:, k], -np.inf * SX.ones(NX)]  # c_d in [c_min, c_max]
+        ubw += [c_max - U[:, k], np.inf * SX.ones(NX)]
+    res.append(state_residual(Xs[:, N], XR[:, N]))  # terminal ||x_N - x_ref,N||_Q^2
+    w, res, gap = ca.vertcat(*w), ca.vertcat(*res), ca.vertcat(*gap)
+    nw, ng = w.numel(), gap.numel()
+
+    J = ca.jacobian(res, w)
+    H = ca.mtimes(J.T, J) + _HESS_REG * SX.eye(nw)  # Gauss-Newton Hessian
+    grad = ca.mtimes(J.T, res)
+    A = ca.jacobian(gap, w)
+    lin = ca.Function(
+        "nmpc_lin", [x0, X, U, XR, UR], [H, grad, A, -gap, ca.vertcat(*lbw), ca.vertcat(*ubw)]
+    )
+
+    qp = ca.conic("nmpc_qp", solver, {"h": H.sparsity(), "a": A.sparsity()},
+                  _qp_options(solver, N))
+
+    x0m, Xm, Um = MX.sym("x0", NX), MX.sym("X", NX, N + 1), MX.sym("U", NU, N)
+    XRm, URm = MX.sym("XR", NX, N + 1), MX.sym("UR", NU, N)
+    Hm, gm, Am, bm, lbm, ubm = lin(x0m, Xm, Um, XRm, URm)
+    # Every input and output of the conic is connected: the HPIPM interface of
+    # casadi 3.8 dereferences them unconditionally.
+    sol = qp(h=Hm, g=gm, a=Am, lba=bm, uba=bm, lbx=lbm, ubx=ubm,
+             x0=MX.zeros(nw), lam_x0=MX.zeros(nw), lam_a0=MX.zeros(ng))
+    dw = sol["x"]
+    D = ca.reshape(dw, NU + NX, N)  # column k: [du_k, dx_{k+1}]
+    U_new = Um + D[:NU, :]
+    X_new = ca.horzcat(x0m, Xm[:, 1:] + D[NU:, :])
+    stat = gm + ca.mtimes(Am.T, sol["lam_a"]) + sol["lam_x"]  # grad of the Lagrangian
+    kkt = ca.fmax(ca.norm_inf(stat), ca.norm_inf(bm))
+    viol = ca.fmax(lbm - dw, 0) + ca.fmax(dw - ubm, 0)
+    qp_res = ca.fmax(ca.fmax(ca.norm_inf(ca.mtimes(Hm, dw) + stat),
+                             ca.norm_inf(ca.mtimes(Am, dw) - bm)), ca.norm_inf(viol))
+    scale = ca.fmax(1.0, ca.fmax(ca.norm_inf(gm), ca.norm_inf(bm)))
+    info = ca.vertcat(kkt, qp_res / scale, sol["cost"])
+    return ca.Function("nmpc_rti", [x0m, Xm, Um, XRm, URm], [X_new, U_new, info],
+                       ["x0", "X", "U", "X_ref", "U_ref"], ["X_new", "U_new", "info"])
+
+
+# ------------------------------------------------------------------------- codegen
+
+
+def cache_dir() -> Path:
+    """Per-user cache of compiled NMPC libraries ($XDG_CACHE_HOME/dca-sitl/nmpc)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dca-sitl" / "nmpc"
+
+
+def _problem_key(p: NmpcParams, veh: VehicleParams) -> str:
+    """Hash of everything the generated code depends on (this file included)."""
+    h = hashlib.sha256()
+    h.update(Path(__file__).read_bytes())
+    h.update(ca.__version__.encode())
+    h.update(repr(_CFLAGS).encode())
+    for obj in (p, veh):
+        for f in fields(obj):
+            if f.name != "codegen":
+                h.update(f"{f.name}={getattr(obj, f.name)!r};".encode())
+    return h.hexdigest()[:20]
+
+
+def _patch_hpipm_source(src: str) -> str:
+    """Two fixes to casadi 3.8's generated HPIPM call (verified, else ValueError).
+
+    1. The generated code fills the options struct field by field but leaves
+       some fields (dual_gap_max, t0_init, ...) uninitialised; the IPM then
+       never meets its exit test. Set the mode's defaults first, as the plugin does.
+    2. A non-converged QP makes the generated function return -1 without any
+       status. Keep going and expose status and iteration count as globals;
+       the validity of the QP solution is checked by its KKT residual anyway.
+    """
+    anchor = "  p.hpipm_options.mu0 ="
+    fail = ("casadi_hpipm_solve(&d, arg, res, iw, w);\n"
+            "  if (d.return_status!=0) {\n    return -1;\n  }")
+    include = "#include <hpipm_d_ocp_qp_utils.h>\n"
+    if src.count(anchor) != 1 or src.count(fail) != 1 or src.count(include) != 1:
+        raise ValueError("unexpected HPIPM code from casadi; not patching")
+    mode = int(src.split("p.hpipm_options.mode = ", 1)[1].split(";", 1)[0])
+    src = src.replace(
+        anchor,
+        f"  d_ocp_qp_ipm_arg_set_default((enum hpipm_mode) {mode}, &p.hpipm_options);\n" + anchor,
+    )
+    src = src.replace(
+        fail,
+        "casadi_hpipm_solve(&d, arg, res, iw, w);\n"
+        "  nmpc_qp_status = d.return_status;\n  nmpc_qp_iter = d.iter_count;",
+    )
+    return src.replace(include, include + "int nmpc_qp_status = -1, nmpc_qp_iter = -1;\n")
+
+
+def _compile(rti: ca.Function, solver: str, so_path: Path) -> None:
+    """Generate C for ``rti`` and compile it to ``so_path`` (atomic rename)."""
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise RuntimeError("gcc not found")
+    casadi_dir = Path(ca.__file__).parent
+    inc = casadi_dir / "include"
+    libs = {"hpipm": ["-lhpipm", "-lblasfeo"], "osqp": ["-losqp"], "qrqp": []}[solver]
+    so_path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=so_path.parent) as tmp:
+        c_file = Path(tmp) / "nmpc_rti.c"
+        cwd = os.getcwd()
+        try:  # casadi writes the generated file into the working directory
+            os.chdir(tmp)
+            rti.generate("nmpc_rti.c", {"with_header": False})
+        finally:
+            os.chdir(cwd)
+        if solver == "hpipm":
+            c_file.write_text(_patch_hpipm_source(c_file.read_text()))
+        out = Path(tmp) / "nmpc_rti.so"
+        cmd = [gcc, *_CFLAGS, str(c_file), "-o", str(out),
+               f"-I{inc}", f"-I{inc / 'osqp'}", f"-L{casadi_dir}", f"-Wl,-rpath,{casadi_dir}",
+               *libs, "-lm"]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            raise RuntimeError(f"gcc failed: {r.stderr[-2000:]}")
+        os.replace(out, so_path)
+
+
+# --------------------------------------------------------------------------- block
+
+
+@dataclass(frozen=True, slots=True)
+class NmpcOutput:
+    T_d: float  # collective thrust command, N (input node 0)
+    omega_d_B: np.ndarray  # desired body rate: predicted omega at node 1 (Sec. III-A)
+    omega_c_B: np.ndarray  # the raw rate command omega_c at node 0
+    x_pred: np.ndarray  # (N+1, 13) predicted states
+    u_pred: np.ndarray  # (N, 4) predicted inputs
+    status: int  # STATUS_OK = 0; nonzero: the shifted previous solution's input is returned
+    qp_iterations: int  # QP solver iterations of this call (summed on a cold start; -1 unknown)
+    kkt_residual: float  # NLP KKT residual at the last linearisation point (inf-norm)
+
+
+class Nmpc:
+    """The NMPC block: ``step(x0, ref)`` once per outer-loop sample.
+
+    Attributes: ``N`` (nodes), ``dt`` (delta_t = H_t / N, s), ``qp_solver``,
+    ``compiled`` (True when the generated C code runs), ``so_path``.
+
+    Warm start: the previous solution is shifted by the time the reference
+    moved on, (ref.t0 - previous ref.t0) / dt nodes, interpolating linearly
+    between nodes and duplicating the last node; called every dt this is the
+    classical one-node shift. A call with the same t0 does not shift.
+    """
+
+    def __init__(self, params: NmpcParams, vehicle: VehicleParams):
+        if params.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"nmpc.qp_solver: unknown solver {params.qp_solver!r} "
+                             f"(known: {', '.join(QP_SOLVERS)})")
+        if params.R_T <= 0 or min(params.R_omega) <= 0:
+            raise ValueError("nmpc: R_T and R_omega must be positive")
+        self.params = params
+        self.vehicle = vehicle
+        self.N = N = params.nodes
+        self.dt = params.horizon_s / N
+        self.qp_solver = params.qp_solver
+        self._c_min = np.concatenate([[params.T_min_N], -np.asarray(params.omega_c_max)])
+        self._c_max = np.concatenate([[params.T_max_N], np.asarray(params.omega_c_max)])
+        self._hover = np.clip(np.array([vehicle.mass_kg * vehicle.g_m_s2, 0, 0, 0]),
+                              self._c_min, self._c_max)
+
+        self.compiled = False
+        self.so_path: Path | None = None
+        self.gn_iterations = 0  # Gauss-Newton iterations of the last step (diagnostics)
+        self._qp_status = self._qp_iter = None
+        fn = None
+        if params.codegen and self.qp_solver in CODEGEN_SOLVERS:
+            fn = self._load_compiled(params, vehicle)
+        if fn is None:
+            fn = _build_rti(params, vehicle, self.qp_solver)
+        self._fn = fn
+
+        # preallocated buffers, laid out as casadi's column-major matrices
+        self._x0 = np.zeros(NX)
+        self._Xg = np.zeros((N + 1, NX))
+        self._Ug = np.zeros((N, NU))
+        self._XR = np.zeros((N + 1, NX))
+        self._UR = np.zeros((N, NU))
+        self._Xo = np.zeros((N + 1, NX))
+        self._Uo = np.zeros((N, NU))
+        self._info = np.zeros(3)
+        self._buf, self._call = fn.buffer()
+        for i, a in enumerate((self._x0, self._Xg, self._Ug, self._XR, self._UR)):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate((self._Xo, self._Uo, self._info)):
+            self._buf.set_res(i, memoryview(a))
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+
+    def _load_compiled(self, p: NmpcParams, veh: VehicleParams) -> ca.Function | None:
+        try:
+            so = cache_dir() / f"nmpc_{self.qp_solver}_{_problem_key(p, veh)}.so"
+            if not so.exists():
+                log.info("nmpc: compiling the RTI step (%s) to %s", self.qp_solver, so)
+                _compile(_build_rti(p, veh, self.qp_solver), self.qp_solver, so)
+            fn = ca.external("nmpc_rti", str(so))
+            if self.qp_solver == "hpipm":
+                lib = ctypes.CDLL(str(so))
+                self._qp_status = ctypes.c_int.in_dll(lib, "nmpc_qp_status")
+                self._qp_iter = ctypes.c_int.in_dll(lib, "nmpc_qp_iter")
+                self._lib = lib
+        except Exception as exc:  # no compiler, no cache dir, casadi change, ...
+            log.warning("nmpc: code generation unavailable (%s); running uncompiled", exc)
+            return None
+        self.compiled = True
+        self.so_path = so
+        return fn
+
+    def reset(self) -> None:
+        """Forget the warm start: the next step starts cold from the reference."""
+        self._warm = False
+        self._t0 = 0.0
+        self._X = np.zeros((self.N + 1, NX))
+        self._U = np.zeros((self.N, NU))
+
+    # -------------------------------------------------------------------- step
+
+    def step(self, x0: np.ndarray, ref: ReferenceWindow) -> NmpcOutput:
+        """One RTI step from the measured state x0 (13,) along the reference window."""
+        try:
+            return self._step(x0, ref)
+        except Exception:  # never raise inside the control loop
+            log.exception("nmpc: step failed")
+            return self._fallback(STATUS_INTERNAL, 0.0)
+
+    def _valid(self, x0, ref) -> bool:
+        N = self.N
+        try:
+            xr, ur = ref.x_ref, ref.u_ref
+            return (
+                np.shape(x0) == (NX,) and np.shape(xr) == (N + 1, NX) and np.shape(ur) == (N, NU)
+                and bool(np.isfinite(x0).all()) and bool(np.isfinite(xr).all())
+                and bool(np.isfinite(ur).all()) and abs(ref.dt - self.dt) <= 1e-9 * self.dt
+                and np.isfinite(ref.t0) and np.linalg.norm(x0[3:7]) > 0.1
+            )
+        except (TypeError, ValueError, AttributeError):
+            return False
+
+    def _shift(self, s: float) -> None:
+        """Warm start into _Xg/_Ug: the solution shifted by s >= 0 nodes, linearly
+        interpolated between nodes, the last node duplicated."""
+        N, X, U, Xg, Ug = self.N, self._X, self._U, self._Xg, self._Ug
+        s = min(s, float(N))
+        n = int(s)
+        a = s - n
+        if n == 0:
+            np.copyto(Xg, X)
+            np.copyto(Ug, U)
+        else:
+            Xg[: N + 1 - n] = X[n:]
+            Xg[N + 1 - n :] = X[N]
+            Ug[: N - n] = U[n:]
+            Ug[N - n :] = U[N - 1]
+        if a > 0.0:
+            Xg[:-1] += a * (Xg[1:] - Xg[:-1])
+            Ug[:-1] += a * (Ug[1:] - Ug[:-1])
+
+    def _fallback(self, status: int, t0: float) -> NmpcOutput:
+        """Output without a new solution: the shifted previous one, else hover."""
+        if self._warm:
+            self._shift(max(0.0, t0 - self._t0) / self.dt if np.isfinite(t0) else 0.0)
+            X, U = self._Xg.copy(), self._Ug.copy()
+        else:
+            X = np.zeros((self.N + 1, NX))
+            X[:, 3] = 1.0
+            U = np.tile(self._hover, (self.N, 1))
+        return NmpcOutput(float(U[0, 0]), X[1, 10:13].copy(), U[0, 1:].copy(), X, U,
+                          status, 0, float("nan"))
+
+    def _step(self, x0: np.ndarray, ref: ReferenceWindow) -> NmpcOutput:
+        if not self._valid(x0, ref):
+            return self._fallback(STATUS_BAD_INPUT, getattr(ref, "t0", float("nan")))
+        x = self._x0
+        np.copyto(x, x0)
+        x[3:7] /= np.linalg.norm(x[3:7])
+        np.copyto(self._XR, ref.x_ref)
+        np.copyto(self._UR, ref.u_ref)
+        cold = not self._warm
+        if cold:
+            # guess: the reference with node 0 = x0, quaternions on x0's hemisphere
+            # node by node (q and -q are the same attitude; the cost of eq. 14 is
+            # sign-invariant, the shooting gaps are not).
+            np.copyto(self._Xg, self._XR)
+            q = self._Xg[:, 3:7]
+            q[0] = x[3:7]
+            dots = np.einsum("ij,ij->i", q[1:], q[:-1])
+            sign = np.cumprod(np.where(dots < 0.0, -1.0, 1.0))
+            q[1:] *= sign[:, None]
+            np.clip(self._UR, self._c_min, self._c_max, out=self._Ug)
+            iters = self.params.cold_start_iterations
+        else:
+            self._shift(max(0.0, ref.t0 - self._t0) / self.dt)
+            iters = 1
+        # the measurement on the warm start's hemisphere
+        if np.dot(x[3:7], self._Xg[0, 3:7]) < 0.0:
+            x[3:7] *= -1.0
+        self._Xg[0] = x
+
+        n_qp, status = 0, STATUS_OK
+        for it in range(iters):
+            self._call()
+            n = self._iterations()
+            n_qp = -1 if n < 0 or n_qp < 0 else n_qp + n
+            self.gn_iterations = it + 1
+            info = self._info
+            if (self._buf.ret() != 0 or not info[1] <= _QP_RES_TOL
+                    or not np.isfinite(self._Xo).all() or not np.isfinite(self._Uo).all()):
+                status = STATUS_QP_FAILED
+                break
+            np.copyto(self._Xg, self._Xo)
+            np.copyto(self._Ug, self._Uo)
+            if cold and info[0] < _COLD_KKT_TOL:
+                break
+        if status != STATUS_OK:
+            if cold:
+                return self._fallback(status, ref.t0)
+            # keep the shifted previous solution as solution and warm start
+            np.copyto(self._X, self._Xg)
+            np.copyto(self._U, self._Ug)
+            kkt = float("nan")
+        else:
+            np.copyto(self._X, self._Xo)
+            np.copyto(self._U, self._Uo)
+            kkt = float(self._info[0])
+        X, U = self._X.copy(), self._U.copy()  # the caller's own copies
+        self._warm = True
+        self._t0 = float(ref.t0)
+        return NmpcOutput(float(U[0, 0]), X[1, 10:13].copy(), U[0, 1:].copy(), X, U,
+                          status, n_qp, kkt)
+
+    def _iterations(self) -> int:
+        if self._qp_iter is not None:
+            return int(self._qp_iter.value)
+        if self.compiled:
+            return -1
+        st = self._buf.stats()
+        return int(st.get("iter_count", st.get("iter", -1)))
