@@ -27,9 +27,9 @@ from flightstack.control.types import Measurement
 from flightstack.params import FlightParams, load_params
 from flightstack.trajectory import Circle, Hover
 from protocols.cli import Parser, nonnegative_float, positive_float
+from protocols.rotation import tilt_angle
 from sitl.airframe import load_airframe
 from sitl.config import load_sim_params
-from sitl.rotation import tilt_angle
 from sitl.scenario import PayloadDrop, Scenario
 from sitl.sim import Simulation
 

@@ -34,6 +34,7 @@ from typing import Protocol
 import numpy as np
 
 from flightstack.control.types import NX, ReferenceWindow
+from protocols.rotation import rot_to_quat
 
 
 class Trajectory(Protocol):
@@ -117,33 +118,6 @@ class Circle:
         return np.full(np.shape(t), self.yaw)[()], np.zeros(np.shape(t))[()]
 
 
-def _rot_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions [w, x, y, z] (w >= 0) of rotation matrices R (n, 3, 3).
-
-    Shepperd's method, vectorised: each row takes the branch of its largest
-    of (trace, R00, R11, R22).
-    """
-    R00, R11, R22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
-    d = np.stack([R00 + R11 + R22, R00, R11, R22], axis=1)
-    k = np.argmax(d, axis=1)
-    s = 2.0 * np.sqrt(np.maximum(1.0 + 2.0 * d[np.arange(len(k)), k] - d[:, 0], 1e-300))
-    a21, a12 = R[:, 2, 1], R[:, 1, 2]
-    a02, a20 = R[:, 0, 2], R[:, 2, 0]
-    a10, a01 = R[:, 1, 0], R[:, 0, 1]
-    cand = np.array(
-        [
-            [0.25 * s, (a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s],
-            [(a21 - a12) / s, 0.25 * s, (a01 + a10) / s, (a02 + a20) / s],
-            [(a02 - a20) / s, (a01 + a10) / s, 0.25 * s, (a12 + a21) / s],
-            [(a10 - a01) / s, (a02 + a20) / s, (a12 + a21) / s, 0.25 * s],
-        ]
-    )  # (branch, component, n)
-    q = cand[k, :, np.arange(len(k))]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 0] < 0.0] *= -1.0
-    return q
-
-
 def flat_states(
     traj: Trajectory, t: np.ndarray, mass_kg: float, g: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -170,7 +144,7 @@ def flat_states(
     y_B /= y_n[:, None]
     x_B = np.cross(y_B, z_B)
     R = np.stack([x_B, y_B, z_B], axis=2)  # columns: R_WB = [x_B y_B z_B]
-    q = _rot_to_quat(R)
+    q = rot_to_quat(R)
     for k in range(1, len(q)):  # sign continuity along the window
         if q[k] @ q[k - 1] < 0.0:
             q[k] = -q[k]

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotation import quat_to_rot
+from protocols.rotation import quat_to_rot
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,8 +13,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from protocols.rotation import quat_log, quat_mul, rot_to_quat
+
 from .config import ScenarioDefaults
-from .rotation import quat_log, quat_mul, rot_to_quat
 
 KINDS = ("static", "dynamic")
 

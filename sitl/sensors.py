@@ -13,8 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.rotation import quat_exp, quat_mul, quat_to_rot
+
 from .config import SensorParams
-from .rotation import quat_exp, quat_mul, quat_to_rot
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.rotation import quat_to_rot
+
 from . import dynamics as dyn
 from .airframe import Airframe
 from .config import SimParams
@@ -23,7 +25,6 @@ from .payload import (
     impact,
     unloaded,
 )
-from .rotation import quat_to_rot
 from .scenario import PayloadDrop, Scenario
 from .sensors import Sensors, SensorSample
 

@@ -32,7 +32,10 @@ def test_controller_meets_the_protocol(controller):
 
 def test_step_returns_bounded_commands_and_a_full_status(controller):
     controller.reset()
-    for k in range(20):
+    u0, _ = controller.step(_meas(0.0, p=(0.0, 0.0, 2.0)))
+    # At hover on the reference the collective thrust is near m g.
+    assert u0.sum() == pytest.approx(V.mass_kg * V.g_m_s2, rel=0.1)
+    for k in range(1, 20):
         u, st = controller.step(_meas(k * 0.002, p=(0.1, -0.1, 1.9)))
         assert u.shape == (4,) and np.isfinite(u).all()
         assert (u >= V.f_min_N - 1e-9).all() and (u <= V.f_max_N + 1e-9).all()
@@ -43,8 +46,6 @@ def test_step_returns_bounded_commands_and_a_full_status(controller):
         assert st.u_rotor_N.shape == (4,) and st.saturated.shape == (4,)
         assert st.gamma.shape == (8,) and st.e_v_W.shape == (3,) and st.e_omega_B.shape == (3,)
         assert st.p_ref_W == pytest.approx([0, 0, 2.0])
-    # At hover near the reference the collective thrust is near m g.
-    assert u.sum() == pytest.approx(V.mass_kg * V.g_m_s2, rel=0.3)
 
 
 def test_nan_measurements_never_raise_and_give_finite_commands(controller):

@@ -187,6 +187,6 @@ def test_paper_and_rigid_models_agree_near_hover_and_part_in_a_fast_circle():
 
 
 def dyn_rot(q):
-    from sitl.rotation import quat_to_rot
+    from protocols.rotation import quat_to_rot
 
     return quat_to_rot(q)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from protocols.rotation import quat_exp, quat_to_rot
 from sitl.airframe import load_airframe
 from sitl.payload import attached, impact
-from sitl.rotation import quat_exp, quat_to_rot
 
 AF = load_airframe()
 G0 = 9.80665

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from protocols.rotation import quat_exp, quat_log, quat_mul, quat_to_rot
 from sitl.airframe import load_airframe
 from sitl.config import load_sim_params
-from sitl.rotation import quat_exp, quat_log, quat_mul, quat_to_rot
 from sitl.scenario import Scenario
 from sitl.sensors import Sensors
 from sitl.sim import Simulation

@@ -6,38 +6,15 @@ import numpy as np
 import pytest
 
 from flightstack.trajectory import Circle, Hover, initial_state, reference_thrust, window
+from protocols.rotation import quat_mul, quat_to_rot
 
 M, G = 1.9, 9.80665
 G_W = np.array([0.0, 0.0, -G])
 
 
-def _quat_mul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def _quat_to_rot(q):
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def _body_rate_fd(q_prev, q_next, h):
     """omega_B from q' = 1/2 q (x) [0, omega] (eq. 2), central difference over 2h."""
-    dq = _quat_mul(q_prev * np.array([1, -1, -1, -1]), q_next)  # q_prev^-1 (x) q_next
+    dq = quat_mul(q_prev * np.array([1, -1, -1, -1]), q_next)  # q_prev^-1 (x) q_next
     dq = dq if dq[0] >= 0 else -dq
     vn = np.linalg.norm(dq[1:])
     angle = 2.0 * np.arctan2(vn, dq[0])
@@ -66,10 +43,10 @@ def test_circle_reference_satisfies_the_nmpc_model(circ):
             vm, vp = circ.state(t - h)[1], circ.state(t + h)[1]
             a_fd = (vp - vm) / (2 * h)
             T = u[min(k, 19), 0]
-            z_B = _quat_to_rot(q)[:, 2]
+            z_B = quat_to_rot(q)[:, 2]
             np.testing.assert_allclose(T * z_B / M + G_W, a_fd, atol=1e-6)  # eq. 3
             # heading (Mellinger & Kumar): y_B orthogonal to x_C = [cos yaw, sin yaw, 0]
-            R = _quat_to_rot(q)
+            R = quat_to_rot(q)
             x_C = np.array([np.cos(circ.yaw), np.sin(circ.yaw), 0.0])
             assert R[:, 1] @ x_C == pytest.approx(0.0, abs=1e-12)
             assert R[:, 0] @ x_C > 0.5

@@ -52,26 +52,33 @@ def quat_log(q: np.ndarray) -> np.ndarray:
 
 
 def rot_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w >= 0) of a rotation matrix (Shepperd's method)."""
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s,
-                      (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s,
-                      (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s,
-                      (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s,
-                      (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    """Unit quaternions [w, x, y, z] (w >= 0) of rotation matrices R, (3, 3) or (n, 3, 3).
+
+    Shepperd's method, vectorised: each row takes the branch of its largest
+    of (trace, R00, R11, R22).
+    """
+    R = np.asarray(R, dtype=float)
+    if R.ndim == 2:
+        return rot_to_quat(R[None])[0]
+    R00, R11, R22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    d = np.stack([R00 + R11 + R22, R00, R11, R22], axis=1)
+    k = np.argmax(d, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(1.0 + 2.0 * d[np.arange(len(k)), k] - d[:, 0], 1e-300))
+    a21, a12 = R[:, 2, 1], R[:, 1, 2]
+    a02, a20 = R[:, 0, 2], R[:, 2, 0]
+    a10, a01 = R[:, 1, 0], R[:, 0, 1]
+    cand = np.array(
+        [
+            [0.25 * s, (a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s],
+            [(a21 - a12) / s, 0.25 * s, (a01 + a10) / s, (a02 + a20) / s],
+            [(a02 - a20) / s, (a01 + a10) / s, 0.25 * s, (a12 + a21) / s],
+            [(a10 - a01) / s, (a02 + a20) / s, (a12 + a21) / s, 0.25 * s],
+        ]
+    )  # (branch, component, n)
+    q = cand[k, :, np.arange(len(k))]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0.0] *= -1.0
+    return q
 
 
 def tilt_angle(q: np.ndarray) -> float:

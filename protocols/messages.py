@@ -1,0 +1,487 @@
+"""Typed zenoh messages and their one codec (hand-written little-endian ``struct``).
+
+Every message is a frozen dataclass with numpy float64 arrays, a ``seq``
+(sequence number, set by the publisher, uint64) and a ``version`` (the
+layout version of its type). :func:`encode` turns any of them into bytes,
+:func:`decode` turns bytes back into the right type.
+
+Wire layout: a 12-byte header ``<2sBBQ`` = magic ``b"QD"``, type id, layout
+version, seq; then the type's fixed body (float64 fields in declaration
+order, small integers, flags); then the variable parts (``x_pred`` rows as
+float64 row-major, UTF-8 strings with a length prefix). Lengths are checked
+exactly, so a truncated or padded message is rejected.
+
+Why ``struct`` and not msgspec: ``python -m bench.codec`` measured both into
+the same dataclasses (numbers in the report of issue/PR and in
+``bench/codec.py``'s docstring): the two are within about a microsecond of
+each other for TruthMsg, hand packing is smaller and faster for
+ControlStatusMsg (x_pred as raw float64), and it needs no dependency and
+makes the layout explicit.
+
+Decoding never raises anything but :class:`DecodeError` (garbage, wrong
+length, wrong magic, unknown type, wrong version, bad enum/flag values, bad
+UTF-8, not bytes at all). Encoding an invalid message raises
+:class:`EncodeError`. Float values are not range-checked: NaN is how a
+controller says "I have no such field".
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+MAGIC = b"QD"
+_HDR = struct.Struct("<2sBBQ")
+HEADER_SIZE = _HDR.size  # 12
+_U64 = 2**64
+
+PAYLOAD_NONE = 0
+PAYLOAD_FALLING = 1
+PAYLOAD_ATTACHED = 2
+PAYLOAD_STATES = {"none": PAYLOAD_NONE, "falling": PAYLOAD_FALLING, "attached": PAYLOAD_ATTACHED}
+PAYLOAD_STATE_NAMES = {v: k for k, v in PAYLOAD_STATES.items()}
+
+X_PRED_COLS = 13  # NMPC state: p(3) q(4) v(3) omega(3)
+MAX_X_PRED_ROWS = 1000
+
+
+class DecodeError(ValueError):
+    """Bytes that are not a valid message of this build (the only error decode raises)."""
+
+
+class EncodeError(ValueError):
+    """A message that cannot be encoded (wrong shapes, out-of-range integers...)."""
+
+
+# --- message types ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class TruthMsg:
+    """Simulator ground truth, one per physics sample published (``quad/<id>/truth``)."""
+
+    TYPE_ID: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 1
+
+    t: float  # sim time, s
+    p_W: np.ndarray  # (3,) m
+    q_WB: np.ndarray  # (4,) [w, x, y, z]
+    v_W: np.ndarray  # (3,) m/s
+    omega_B: np.ndarray  # (3,) rad/s
+    f_rotor: np.ndarray  # (4,) actual rotor thrusts, N
+    u_rotor: np.ndarray  # (4,) held rotor commands, N
+    payload_state: int  # PAYLOAD_NONE / PAYLOAD_FALLING / PAYLOAD_ATTACHED
+    payload_p_W: np.ndarray  # (3,) payload position, NaN when none
+    mass_kg: float  # current total mass
+    seq: int = 0
+    version: int = 1
+
+    @classmethod
+    def from_record(cls, truth: Any, seq: int = 0) -> TruthMsg:
+        """From a record with the same field names (``sitl.sim.Truth``; state as a name)."""
+        state = truth.payload_state
+        if isinstance(state, str):
+            state = PAYLOAD_STATES[state]
+        return cls(truth.t, truth.p_W, truth.q_WB, truth.v_W, truth.omega_B, truth.f_rotor,
+                   truth.u_rotor, state, truth.payload_p_W, truth.mass_kg, seq)
+
+    @property
+    def payload_state_name(self) -> str:
+        return PAYLOAD_STATE_NAMES[self.payload_state]
+
+
+_CS_FIELDS = ("t", "u_rotor_N", "p_ref_W", "v_ref_W", "T_d_N", "omega_d_B", "T_a_N", "tau_a_B",
+              "k_t", "gamma", "e_v_W", "e_omega_B", "saturated", "wrench_unallocated",
+              "nmpc_ran", "nmpc_solve_s", "nmpc_status", "x_pred")
+
+
+@dataclass(frozen=True, slots=True)
+class ControlStatusMsg:
+    """Controller internals, one per inner sample (``quad/<id>/control/status``).
+
+    The fields of ``flightstack.control.base.ControlStatus``, plus the
+    controller name. ``x_pred`` is ``None`` or an (N+1, 13) array; the wire
+    carries its row count (0 for None).
+    """
+
+    TYPE_ID: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 1
+
+    t: float
+    u_rotor_N: np.ndarray  # (4,)
+    p_ref_W: np.ndarray  # (3,)
+    v_ref_W: np.ndarray  # (3,)
+    T_d_N: float
+    omega_d_B: np.ndarray  # (3,)
+    T_a_N: float
+    tau_a_B: np.ndarray  # (3,)
+    k_t: float
+    gamma: np.ndarray  # (8,)
+    e_v_W: np.ndarray  # (3,)
+    e_omega_B: np.ndarray  # (3,)
+    saturated: np.ndarray  # (4,) bool
+    wrench_unallocated: np.ndarray  # (4,)
+    nmpc_ran: bool
+    nmpc_solve_s: float
+    nmpc_status: int  # int32
+    x_pred: np.ndarray | None  # (N+1, 13) or None
+    controller: str  # controller name (registry key), UTF-8, <= 255 bytes
+    seq: int = 0
+    version: int = 1
+
+    @classmethod
+    def from_record(cls, status: Any, controller: str, seq: int = 0) -> ControlStatusMsg:
+        """From a ``ControlStatus`` (or any record with its field names)."""
+        return cls(*(getattr(status, f) for f in _CS_FIELDS), controller, seq)
+
+    @property
+    def x_pred_rows(self) -> int:
+        return 0 if self.x_pred is None else int(np.shape(self.x_pred)[0])
+
+
+@dataclass(frozen=True, slots=True)
+class PayloadRequest:
+    """Drop a payload onto the vehicle (query on ``quad/<id>/sim/payload``)."""
+
+    TYPE_ID: ClassVar[int] = 3
+    VERSION: ClassVar[int] = 1
+
+    mass_kg: float
+    height_m: float  # drop height above the impact point
+    point_B: np.ndarray  # (2,) impact point (x, y) in the body frame, m
+    impact_time_s: float = math.nan  # sim time of impact; NaN = as soon as possible
+    seq: int = 0
+    version: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class PayloadReply:
+    TYPE_ID: ClassVar[int] = 4
+    VERSION: ClassVar[int] = 1
+
+    ok: bool
+    error: str  # empty when ok
+    impact_time_s: float
+    impact_speed_m_s: float
+    impulse_Ns: float
+    dv_W: np.ndarray  # (3,) velocity jump, m/s
+    domega_B: np.ndarray  # (3,) body-rate jump, rad/s
+    seq: int = 0
+    version: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class ResetRequest:
+    """Reset the simulation (query on ``quad/<id>/sim/reset``)."""
+
+    TYPE_ID: ClassVar[int] = 5
+    VERSION: ClassVar[int] = 1
+
+    scenario: str = ""  # scenario name; "" = keep the current one
+    seed: int = -1  # RNG seed; -1 = keep the current one (int64)
+    seq: int = 0
+    version: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class ResetReply:
+    TYPE_ID: ClassVar[int] = 6
+    VERSION: ClassVar[int] = 1
+
+    ok: bool
+    error: str
+    t: float  # sim time after the reset, s
+    seq: int = 0
+    version: int = 1
+
+
+Message = TruthMsg | ControlStatusMsg | PayloadRequest | PayloadReply | ResetRequest | ResetReply
+MESSAGE_TYPES: tuple[type, ...] = (TruthMsg, ControlStatusMsg, PayloadRequest, PayloadReply,
+                                   ResetRequest, ResetReply)
+
+# --- helpers ------------------------------------------------------------------------------
+
+
+def _v(x, n: int, name: str) -> list[float]:
+    """n floats of a vector field (fast path for float64 arrays of the right shape)."""
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64:
+        return x.tolist()
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise EncodeError(f"{name}: not a float vector: {exc}") from None
+    if a.shape != (n,):
+        raise EncodeError(f"{name}: expected shape ({n},), got {a.shape}")
+    return a.tolist()
+
+
+def _s(text: str, max_bytes: int, name: str) -> bytes:
+    if not isinstance(text, str):
+        raise EncodeError(f"{name}: expected a str, got {type(text).__name__}")
+    b = text.encode("utf-8")
+    if len(b) > max_bytes:
+        raise EncodeError(f"{name}: {len(b)} bytes of UTF-8, at most {max_bytes}")
+    return b
+
+
+def _hdr(msg) -> bytes:
+    if msg.version != msg.VERSION:
+        raise EncodeError(f"{type(msg).__name__}: this build writes version {msg.VERSION}, "
+                          f"the message says {msg.version}")
+    seq = msg.seq
+    if not isinstance(seq, (int, np.integer)) or not 0 <= seq < _U64:
+        raise EncodeError(f"{type(msg).__name__}: seq must be an integer in [0, 2**64)")
+    return _HDR.pack(MAGIC, msg.TYPE_ID, msg.VERSION, int(seq))
+
+
+def _bool(b: int, name: str) -> bool:
+    if b > 1:
+        raise DecodeError(f"{name}: flag byte {b} is not 0 or 1")
+    return b == 1
+
+
+def _size(name: str, got: int, want: int) -> None:
+    if got != want:
+        raise DecodeError(f"{name}: expected {want} bytes, got {got}")
+
+
+def _text(buf: bytes, name: str) -> str:
+    try:
+        return buf.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DecodeError(f"{name}: not UTF-8") from None
+
+
+# --- TruthMsg -----------------------------------------------------------------------------
+
+_TRUTH = struct.Struct("<26dB")  # t p4.. see order below; then payload_state
+_TRUTH_SIZE = HEADER_SIZE + _TRUTH.size
+
+
+def _enc_truth(m: TruthMsg) -> bytes:
+    if m.payload_state not in PAYLOAD_STATE_NAMES:
+        raise EncodeError(f"TruthMsg.payload_state must be 0, 1 or 2, got {m.payload_state!r}")
+    try:
+        body = _TRUTH.pack(
+            m.t, *_v(m.p_W, 3, "p_W"), *_v(m.q_WB, 4, "q_WB"), *_v(m.v_W, 3, "v_W"),
+            *_v(m.omega_B, 3, "omega_B"), *_v(m.f_rotor, 4, "f_rotor"),
+            *_v(m.u_rotor, 4, "u_rotor"), *_v(m.payload_p_W, 3, "payload_p_W"), m.mass_kg,
+            m.payload_state,
+        )
+    except struct.error as exc:
+        raise EncodeError(f"TruthMsg: {exc}") from None
+    return _hdr(m) + body
+
+
+def _dec_truth(buf: bytes, seq: int, version: int) -> TruthMsg:
+    _size("TruthMsg", len(buf), _TRUTH_SIZE)
+    a = np.frombuffer(buf, "<f8", 26, HEADER_SIZE).copy()
+    state = buf[-1]
+    if state not in PAYLOAD_STATE_NAMES:
+        raise DecodeError(f"TruthMsg.payload_state {state} is not 0, 1 or 2")
+    return TruthMsg(float(a[0]), a[1:4], a[4:8], a[8:11], a[11:14], a[14:18], a[18:22], state,
+                    a[22:25], float(a[25]), seq, version)
+
+
+# --- ControlStatusMsg ---------------------------------------------------------------------
+
+_CS_FLOATS = 39
+# 39 doubles, saturated bitmask, nmpc_ran, nmpc_status, x_pred rows, controller name length
+_CS = struct.Struct(f"<{_CS_FLOATS}dBBiHB")
+_CS_FIXED = HEADER_SIZE + _CS.size
+
+
+def _enc_cs(m: ControlStatusMsg) -> bytes:
+    sat = np.asarray(m.saturated).reshape(-1)
+    if sat.size != 4:
+        raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {sat.size}")
+    mask = int(sat[0]) | int(sat[1]) << 1 | int(sat[2]) << 2 | int(sat[3]) << 3
+    if m.x_pred is None:
+        rows, xp = 0, b""
+    else:
+        x = np.asarray(m.x_pred, dtype="<f8")
+        if x.ndim != 2 or x.shape[1] != X_PRED_COLS or not 0 < x.shape[0] <= MAX_X_PRED_ROWS:
+            raise EncodeError(f"ControlStatusMsg.x_pred: expected (N+1, {X_PRED_COLS}) with "
+                              f"1..{MAX_X_PRED_ROWS} rows, got {x.shape}")
+        rows, xp = x.shape[0], x.tobytes()
+    name = _s(m.controller, 255, "ControlStatusMsg.controller")
+    try:
+        body = _CS.pack(
+            m.t, *_v(m.u_rotor_N, 4, "u_rotor_N"), *_v(m.p_ref_W, 3, "p_ref_W"),
+            *_v(m.v_ref_W, 3, "v_ref_W"), m.T_d_N, *_v(m.omega_d_B, 3, "omega_d_B"), m.T_a_N,
+            *_v(m.tau_a_B, 3, "tau_a_B"), m.k_t, *_v(m.gamma, 8, "gamma"),
+            *_v(m.e_v_W, 3, "e_v_W"), *_v(m.e_omega_B, 3, "e_omega_B"),
+            *_v(m.wrench_unallocated, 4, "wrench_unallocated"), m.nmpc_solve_s,
+            mask, 1 if m.nmpc_ran else 0, int(m.nmpc_status), rows, len(name),
+        )
+    except (struct.error, TypeError, ValueError) as exc:
+        raise EncodeError(f"ControlStatusMsg: {exc}") from None
+    return b"".join((_hdr(m), body, xp, name))
+
+
+def _dec_cs(buf: bytes, seq: int, version: int) -> ControlStatusMsg:
+    if len(buf) < _CS_FIXED:
+        raise DecodeError(f"ControlStatusMsg: {len(buf)} bytes, the fixed part needs {_CS_FIXED}")
+    fixed = _CS.unpack_from(buf, HEADER_SIZE)
+    mask, ran, status, rows, nlen = fixed[_CS_FLOATS:]
+    if rows > MAX_X_PRED_ROWS:
+        raise DecodeError(f"ControlStatusMsg: {rows} x_pred rows (at most {MAX_X_PRED_ROWS})")
+    if mask > 15:
+        raise DecodeError(f"ControlStatusMsg: saturation mask {mask} has more than 4 bits")
+    nx = rows * X_PRED_COLS
+    _size("ControlStatusMsg", len(buf), _CS_FIXED + 8 * nx + nlen)
+    a = np.frombuffer(buf, "<f8", _CS_FLOATS, HEADER_SIZE).copy()
+    x_pred = None
+    if rows:
+        x_pred = np.frombuffer(buf, "<f8", nx, _CS_FIXED).reshape(rows, X_PRED_COLS).copy()
+    name = _text(buf[_CS_FIXED + 8 * nx:], "ControlStatusMsg.controller")
+    sat = np.array([mask & 1, mask & 2, mask & 4, mask & 8], dtype=bool)
+    return ControlStatusMsg(
+        float(a[0]), a[1:5], a[5:8], a[8:11], float(a[11]), a[12:15], float(a[15]), a[16:19],
+        float(a[19]), a[20:28], a[28:31], a[31:34], sat, a[34:38], _bool(ran, "nmpc_ran"),
+        float(a[38]), status, x_pred, name, seq, version,
+    )
+
+
+# --- PayloadRequest / PayloadReply --------------------------------------------------------
+
+_PREQ = struct.Struct("<5d")
+_PREP = struct.Struct("<B9dH")
+
+
+def _enc_preq(m: PayloadRequest) -> bytes:
+    try:
+        body = _PREQ.pack(m.mass_kg, m.height_m, *_v(m.point_B, 2, "point_B"), m.impact_time_s)
+    except (struct.error, TypeError) as exc:
+        raise EncodeError(f"PayloadRequest: {exc}") from None
+    return _hdr(m) + body
+
+
+def _dec_preq(buf: bytes, seq: int, version: int) -> PayloadRequest:
+    _size("PayloadRequest", len(buf), HEADER_SIZE + _PREQ.size)
+    a = _PREQ.unpack_from(buf, HEADER_SIZE)
+    return PayloadRequest(a[0], a[1], np.array(a[2:4]), a[4], seq, version)
+
+
+def _enc_prep(m: PayloadReply) -> bytes:
+    err = _s(m.error, 65535, "PayloadReply.error")
+    try:
+        body = _PREP.pack(1 if m.ok else 0, m.impact_time_s, m.impact_speed_m_s, m.impulse_Ns,
+                          *_v(m.dv_W, 3, "dv_W"), *_v(m.domega_B, 3, "domega_B"), len(err))
+    except (struct.error, TypeError) as exc:
+        raise EncodeError(f"PayloadReply: {exc}") from None
+    return _hdr(m) + body + err
+
+
+def _dec_prep(buf: bytes, seq: int, version: int) -> PayloadReply:
+    if len(buf) < HEADER_SIZE + _PREP.size:
+        raise DecodeError(f"PayloadReply: {len(buf)} bytes is too short")
+    a = _PREP.unpack_from(buf, HEADER_SIZE)
+    start = HEADER_SIZE + _PREP.size
+    _size("PayloadReply", len(buf), start + a[10])
+    return PayloadReply(_bool(a[0], "ok"), _text(buf[start:], "PayloadReply.error"), a[1], a[2],
+                        a[3], np.array(a[4:7]), np.array(a[7:10]), seq, version)
+
+
+# --- ResetRequest / ResetReply ------------------------------------------------------------
+
+_RREQ = struct.Struct("<qB")
+_RREP = struct.Struct("<BdH")
+
+
+def _enc_rreq(m: ResetRequest) -> bytes:
+    name = _s(m.scenario, 255, "ResetRequest.scenario")
+    try:
+        body = _RREQ.pack(m.seed, len(name))
+    except struct.error as exc:
+        raise EncodeError(f"ResetRequest: {exc}") from None
+    return _hdr(m) + body + name
+
+
+def _dec_rreq(buf: bytes, seq: int, version: int) -> ResetRequest:
+    start = HEADER_SIZE + _RREQ.size
+    if len(buf) < start:
+        raise DecodeError(f"ResetRequest: {len(buf)} bytes is too short")
+    seed, n = _RREQ.unpack_from(buf, HEADER_SIZE)
+    _size("ResetRequest", len(buf), start + n)
+    return ResetRequest(_text(buf[start:], "ResetRequest.scenario"), seed, seq, version)
+
+
+def _enc_rrep(m: ResetReply) -> bytes:
+    err = _s(m.error, 65535, "ResetReply.error")
+    try:
+        body = _RREP.pack(1 if m.ok else 0, m.t, len(err))
+    except struct.error as exc:
+        raise EncodeError(f"ResetReply: {exc}") from None
+    return _hdr(m) + body + err
+
+
+def _dec_rrep(buf: bytes, seq: int, version: int) -> ResetReply:
+    start = HEADER_SIZE + _RREP.size
+    if len(buf) < start:
+        raise DecodeError(f"ResetReply: {len(buf)} bytes is too short")
+    ok, t, n = _RREP.unpack_from(buf, HEADER_SIZE)
+    _size("ResetReply", len(buf), start + n)
+    return ResetReply(_bool(ok, "ok"), _text(buf[start:], "ResetReply.error"), t, seq, version)
+
+
+# --- dispatch -----------------------------------------------------------------------------
+
+_ENCODERS = {TruthMsg: _enc_truth, ControlStatusMsg: _enc_cs, PayloadRequest: _enc_preq,
+             PayloadReply: _enc_prep, ResetRequest: _enc_rreq, ResetReply: _enc_rrep}
+_DECODERS = {cls.TYPE_ID: (cls, dec) for cls, dec in (
+    (TruthMsg, _dec_truth), (ControlStatusMsg, _dec_cs), (PayloadRequest, _dec_preq),
+    (PayloadReply, _dec_prep), (ResetRequest, _dec_rreq), (ResetReply, _dec_rrep))}
+
+
+def encode(msg: Message) -> bytes:
+    """Bytes of ``msg`` (raises :class:`EncodeError` for an invalid message)."""
+    enc = _ENCODERS.get(type(msg))
+    if enc is None:
+        raise EncodeError(f"not a protocols message: {type(msg).__name__}")
+    return enc(msg)
+
+
+def _as_bytes(data) -> bytes:
+    if isinstance(data, bytes):
+        return data
+    if isinstance(data, (bytearray, memoryview)):
+        return bytes(data)
+    to_bytes = getattr(data, "to_bytes", None)  # zenoh.ZBytes
+    if to_bytes is not None and not isinstance(data, int):
+        out = to_bytes()
+        if isinstance(out, bytes):
+            return out
+    raise DecodeError(f"expected bytes, got {type(data).__name__}")
+
+
+def decode(data, expected: type | None = None) -> Message:
+    """Message from bytes (or a ``zenoh.ZBytes``); :class:`DecodeError` for anything invalid.
+
+    With ``expected``, a message of another type is a DecodeError too.
+    """
+    try:
+        buf = _as_bytes(data)
+        if len(buf) < HEADER_SIZE:
+            raise DecodeError(f"truncated: {len(buf)} bytes, the header alone is {HEADER_SIZE}")
+        magic, tid, version, seq = _HDR.unpack_from(buf)
+        if magic != MAGIC:
+            raise DecodeError(f"not a protocols message (magic {magic!r}, want {MAGIC!r})")
+        entry = _DECODERS.get(tid)
+        if entry is None:
+            raise DecodeError(f"unknown message type id {tid}")
+        cls, dec = entry
+        if expected is not None and cls is not expected:
+            raise DecodeError(f"expected {expected.__name__}, got {cls.__name__}")
+        if version != cls.VERSION:
+            raise DecodeError(f"{cls.__name__} version {version} on the wire; this build "
+                              f"reads version {cls.VERSION} only")
+        return dec(buf, seq, version)
+    except DecodeError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the contract: DecodeError and nothing else
+        raise DecodeError(f"undecodable message: {type(exc).__name__}: {exc}") from exc
