@@ -6,7 +6,7 @@ import dataclasses
 import json
 import sys
 
-from protocols.cli import Parser, fail
+from protocols.cli import Parser, fail, finite_float, positive_float
 from protocols.schema import ConfigError
 
 from .params import load_params
@@ -23,13 +23,104 @@ def _param_rows(obj, prefix=""):
                    "min": m.get("min"), "max": m.get("max"), "doc": m.get("doc", "")}
 
 
+def _point3(text: str) -> tuple[float, float, float]:
+    import argparse
+
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z, got {text!r}")
+    return tuple(finite_float(x) for x in parts)
+
+
+def _sim_addr(text: str) -> tuple[str, int]:
+    import argparse
+
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] != "tcp" or not parts[2].isdigit():
+        raise argparse.ArgumentTypeError(f"expected tcp:HOST:PORT, got {text!r}")
+    port = int(parts[2])
+    if not 0 < port < 65536:
+        raise argparse.ArgumentTypeError(f"port out of range: {port}")
+    return parts[1], port
+
+
+def _start(args) -> int:
+    import logging
+    import signal
+
+    import numpy as np
+
+    from protocols import zenoh_link as zl
+
+    from .control.registry import CONTROLLERS
+    from .node import FlightNode
+    from .trajectory import Circle, Hover
+
+    logging.basicConfig(level=logging.INFO, format="flightstack: %(message)s")
+    if args.controller not in CONTROLLERS:
+        fail("flightstack start", f"unknown controller {args.controller!r}; choose one of "
+             f"{', '.join(CONTROLLERS)}")
+    try:
+        params = load_params(args.params)
+    except ConfigError as exc:
+        fail("flightstack start", str(exc))
+    center = np.array(args.hover_at, dtype=float)
+    if args.scenario == "dynamic":
+        traj = Circle(center, args.circle_radius, args.circle_speed)
+    else:
+        traj = Hover(center)
+    zcfg = None
+    if not args.no_zenoh:
+        try:
+            listen = args.zenoh_listen or [zl.flightstack_endpoint(args.instance)]
+            connect = args.zenoh_connect or [zl.sim_endpoint(args.instance)]
+            zcfg = zl.make_config(listen=listen, connect=connect, config_file=args.zenoh_config)
+        except (ValueError, OSError) as exc:
+            fail("flightstack start", f"zenoh: {exc}")
+    sim_addr = args.sim or ("127.0.0.1", 4560 + args.instance)
+    node = FlightNode(params, args.controller, traj, sysid=1 + args.instance, sim_addr=sim_addr,
+                      zenoh_config=zcfg, armed=args.scenario is not None)
+
+    def _stop(signum, frame):
+        node.stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    rc = node.run()
+    summary = node.summary_json()
+    if args.stats_json:
+        with open(args.stats_json, "w") as fh:
+            fh.write(summary + "\n")
+    print(summary, flush=True)
+    return rc
+
+
 def main(argv: list[str] | None = None) -> int:
     p = Parser(prog="flightstack", description="DCA-NMPC autopilot.")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=Parser)
     pa = sub.add_parser("params", help="validate a parameter file and list every parameter")
     pa.add_argument("--params", default=None, help="parameter TOML (default: the shipped one)")
     pa.add_argument("--json", action="store_true")
+    st = sub.add_parser("start", help="run the autopilot against a simulator")
+    st.add_argument("--instance", type=int, default=0, choices=range(0, 100), metavar="I")
+    st.add_argument("--controller", default="dca", help="dca, l1, nmrac, nmpc, ...")
+    st.add_argument("--params", default=None, help="parameter TOML (default: shipped)")
+    st.add_argument("--sim", type=_sim_addr, default=None, metavar="tcp:HOST:PORT",
+                    help="simulator HIL address (default tcp:127.0.0.1:4560+I)")
+    st.add_argument("--scenario", choices=("static", "dynamic"), default=None,
+                    help="fly the paper's scenario on its own, armed from the start")
+    st.add_argument("--hover-at", type=_point3, default=(0.0, 0.0, 2.0), metavar="X,Y,Z",
+                    help="hover point, or the circle centre (default 0,0,2)")
+    st.add_argument("--circle-radius", type=positive_float, default=2.0, metavar="M")
+    st.add_argument("--circle-speed", type=positive_float, default=1.5, metavar="M_S")
+    st.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT")
+    st.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT")
+    st.add_argument("--zenoh-config", default=None, metavar="FILE")
+    st.add_argument("--no-zenoh", action="store_true")
+    st.add_argument("--stats-json", default=None, metavar="PATH")
     args = p.parse_args(argv)
+    if args.cmd == "start":
+        return _start(args)
     if args.cmd == "params":
         try:
             params = load_params(args.params)

@@ -11,12 +11,22 @@ order, small integers, flags); then the variable parts (``x_pred`` rows as
 float64 row-major, UTF-8 strings with a length prefix). Lengths are checked
 exactly, so a truncated or padded message is rejected.
 
-Why ``struct`` and not msgspec: ``python -m bench.codec`` measured both into
-the same dataclasses (numbers in the report of issue/PR and in
-``bench/codec.py``'s docstring): the two are within about a microsecond of
-each other for TruthMsg, hand packing is smaller and faster for
-ControlStatusMsg (x_pred as raw float64), and it needs no dependency and
-makes the layout explicit.
+Why ``struct`` and not msgspec: ``python -m bench.codec`` measures both,
+encoding the same dataclasses and decoding back into them (2-core dev box,
+Python 3.11, msgspec 0.23; encode + decode, us per message):
+
+=================  ============  ===================  ==============
+message            struct        msgspec, raw arrays  msgspec, lists
+=================  ============  ===================  ==============
+TruthMsg           4.8 (221 B)   4.1 (220 B)          4.7 (249 B)
+ControlStatusMsg   9.6 (2520 B)  9.2 (2518 B)         24.3 (2857 B)
+=================  ============  ===================  ==============
+
+(x_pred 21 x 13.) The best msgspec variant is ~0.5 us faster and the same
+size; that is 0.03 % of a core at 500 Hz, not worth a dependency. Packing by
+hand keeps the layout explicit, checks shapes and exact lengths, and needs
+nothing beyond the standard library. Most of the time on both sides is
+numpy array and dataclass construction, not the codec.
 
 Decoding never raises anything but :class:`DecodeError` (garbage, wrong
 length, wrong magic, unknown type, wrong version, bad enum/flag values, bad
@@ -35,9 +45,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 MAGIC = b"QD"
-_HDR = struct.Struct("<2sBBQ")
+_HDR = struct.Struct("<2sBBQ")  # magic, type id, layout version, seq
 HEADER_SIZE = _HDR.size  # 12
-_U64 = 2**64
 
 PAYLOAD_NONE = 0
 PAYLOAD_FALLING = 1
@@ -206,17 +215,37 @@ MESSAGE_TYPES: tuple[type, ...] = (TruthMsg, ControlStatusMsg, PayloadRequest, P
 # --- helpers ------------------------------------------------------------------------------
 
 
-def _v(x, n: int, name: str) -> list[float]:
-    """n floats of a vector field (fast path for float64 arrays of the right shape)."""
-    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64:
-        return x.tolist()
+def _vec(x, n: int, name: str) -> np.ndarray:
+    """A vector field as an (n,) float array (the slow path of the encoders)."""
     try:
         a = np.asarray(x, dtype=float)
     except (TypeError, ValueError) as exc:
         raise EncodeError(f"{name}: not a float vector: {exc}") from None
     if a.shape != (n,):
         raise EncodeError(f"{name}: expected shape ({n},), got {a.shape}")
-    return a.tolist()
+    return a
+
+
+def _arrays(m, spec: tuple[tuple[str, int], ...], shapes: tuple) -> tuple:
+    """The array fields of ``m`` named in ``spec``; fast when they already have their shapes."""
+    arrs = tuple([getattr(m, name) for name, _ in spec])
+    try:
+        if tuple([a.shape for a in arrs]) == shapes:
+            return arrs
+    except AttributeError:
+        pass
+    return tuple(_vec(a, n, f"{type(m).__name__}.{name}")
+                 for a, (name, n) in zip(arrs, spec, strict=True))
+
+
+def _shapes(spec: tuple[tuple[str, int], ...]) -> tuple:
+    return tuple((n,) for _, n in spec)
+
+
+def _check_version(m) -> None:
+    if m.version != m.VERSION:
+        raise EncodeError(f"{type(m).__name__}: this build writes version {m.VERSION}, "
+                          f"the message says {m.version}")
 
 
 def _s(text: str, max_bytes: int, name: str) -> bytes:
@@ -226,16 +255,6 @@ def _s(text: str, max_bytes: int, name: str) -> bytes:
     if len(b) > max_bytes:
         raise EncodeError(f"{name}: {len(b)} bytes of UTF-8, at most {max_bytes}")
     return b
-
-
-def _hdr(msg) -> bytes:
-    if msg.version != msg.VERSION:
-        raise EncodeError(f"{type(msg).__name__}: this build writes version {msg.VERSION}, "
-                          f"the message says {msg.version}")
-    seq = msg.seq
-    if not isinstance(seq, (int, np.integer)) or not 0 <= seq < _U64:
-        raise EncodeError(f"{type(msg).__name__}: seq must be an integer in [0, 2**64)")
-    return _HDR.pack(MAGIC, msg.TYPE_ID, msg.VERSION, int(seq))
 
 
 def _bool(b: int, name: str) -> bool:
@@ -256,32 +275,44 @@ def _text(buf: bytes, name: str) -> str:
         raise DecodeError(f"{name}: not UTF-8") from None
 
 
+def _packer(fmt: str) -> struct.Struct:
+    """Header and body in one Struct: ``<2sBBQ`` + ``fmt``."""
+    return struct.Struct("<2sBBQ" + fmt)
+
+
 # --- TruthMsg -----------------------------------------------------------------------------
 
-_TRUTH = struct.Struct("<26dB")  # t p4.. see order below; then payload_state
-_TRUTH_SIZE = HEADER_SIZE + _TRUTH.size
+_TRUTH_ARRAYS = (("p_W", 3), ("q_WB", 4), ("v_W", 3), ("omega_B", 3), ("f_rotor", 4),
+                 ("u_rotor", 4), ("payload_p_W", 3))
+_TRUTH_SHAPES = _shapes(_TRUTH_ARRAYS)
+_TRUTH = _packer("26dB")  # t, the arrays above, mass_kg; payload_state
 
 
 def _enc_truth(m: TruthMsg) -> bytes:
+    _check_version(m)
     if m.payload_state not in PAYLOAD_STATE_NAMES:
         raise EncodeError(f"TruthMsg.payload_state must be 0, 1 or 2, got {m.payload_state!r}")
+    p, q, v, w, f, u, pp = m.p_W, m.q_WB, m.v_W, m.omega_B, m.f_rotor, m.u_rotor, m.payload_p_W
+    try:  # fast path: arrays of the right shapes
+        ok = (p.shape, q.shape, v.shape, w.shape, f.shape, u.shape, pp.shape) == _TRUTH_SHAPES
+    except AttributeError:
+        ok = False
+    if not ok:
+        p, q, v, w, f, u, pp = _arrays(m, _TRUTH_ARRAYS, _TRUTH_SHAPES)
     try:
-        body = _TRUTH.pack(
-            m.t, *_v(m.p_W, 3, "p_W"), *_v(m.q_WB, 4, "q_WB"), *_v(m.v_W, 3, "v_W"),
-            *_v(m.omega_B, 3, "omega_B"), *_v(m.f_rotor, 4, "f_rotor"),
-            *_v(m.u_rotor, 4, "u_rotor"), *_v(m.payload_p_W, 3, "payload_p_W"), m.mass_kg,
-            m.payload_state,
+        return _TRUTH.pack(
+            MAGIC, m.TYPE_ID, m.VERSION, m.seq, m.t, *p.tolist(), *q.tolist(), *v.tolist(),
+            *w.tolist(), *f.tolist(), *u.tolist(), *pp.tolist(), m.mass_kg, m.payload_state,
         )
     except struct.error as exc:
         raise EncodeError(f"TruthMsg: {exc}") from None
-    return _hdr(m) + body
 
 
 def _dec_truth(buf: bytes, seq: int, version: int) -> TruthMsg:
-    _size("TruthMsg", len(buf), _TRUTH_SIZE)
+    _size("TruthMsg", len(buf), _TRUTH.size)
     a = np.frombuffer(buf, "<f8", 26, HEADER_SIZE).copy()
     state = buf[-1]
-    if state not in PAYLOAD_STATE_NAMES:
+    if state > 2:
         raise DecodeError(f"TruthMsg.payload_state {state} is not 0, 1 or 2")
     return TruthMsg(float(a[0]), a[1:4], a[4:8], a[8:11], a[11:14], a[14:18], a[18:22], state,
                     a[22:25], float(a[25]), seq, version)
@@ -289,45 +320,63 @@ def _dec_truth(buf: bytes, seq: int, version: int) -> TruthMsg:
 
 # --- ControlStatusMsg ---------------------------------------------------------------------
 
+_CS_ARRAYS = (("u_rotor_N", 4), ("p_ref_W", 3), ("v_ref_W", 3), ("omega_d_B", 3),
+              ("tau_a_B", 3), ("gamma", 8), ("e_v_W", 3), ("e_omega_B", 3),
+              ("wrench_unallocated", 4))
+_CS_SHAPES = _shapes(_CS_ARRAYS)
 _CS_FLOATS = 39
-# 39 doubles, saturated bitmask, nmpc_ran, nmpc_status, x_pred rows, controller name length
-_CS = struct.Struct(f"<{_CS_FLOATS}dBBiHB")
-_CS_FIXED = HEADER_SIZE + _CS.size
+# t u p_ref v_ref T_d omega_d T_a tau_a k_t gamma e_v e_omega wrench solve_s (39 doubles),
+# saturated bitmask, nmpc_ran, nmpc_status, x_pred rows, controller name length
+_CS = _packer(f"{_CS_FLOATS}dBBiHB")
+_CS_FIXED = _CS.size
+_SAT = tuple(np.array([k & 1, k & 2, k & 4, k & 8], dtype=bool) for k in range(16))
 
 
 def _enc_cs(m: ControlStatusMsg) -> bytes:
-    sat = np.asarray(m.saturated).reshape(-1)
-    if sat.size != 4:
-        raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {sat.size}")
-    mask = int(sat[0]) | int(sat[1]) << 1 | int(sat[2]) << 2 | int(sat[3]) << 3
-    if m.x_pred is None:
+    _check_version(m)
+    s = m.saturated
+    try:
+        if len(s) != 4:
+            raise TypeError
+        mask = (1 if s[0] else 0) | (2 if s[1] else 0) | (4 if s[2] else 0) | (8 if s[3] else 0)
+    except TypeError:
+        raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {s!r}") from None
+    x = m.x_pred
+    if x is None:
         rows, xp = 0, b""
     else:
-        x = np.asarray(m.x_pred, dtype="<f8")
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            x = np.asarray(x, dtype=float)
         if x.ndim != 2 or x.shape[1] != X_PRED_COLS or not 0 < x.shape[0] <= MAX_X_PRED_ROWS:
             raise EncodeError(f"ControlStatusMsg.x_pred: expected (N+1, {X_PRED_COLS}) with "
                               f"1..{MAX_X_PRED_ROWS} rows, got {x.shape}")
-        rows, xp = x.shape[0], x.tobytes()
+        rows, xp = x.shape[0], x.tobytes()  # C order, native little-endian float64
     name = _s(m.controller, 255, "ControlStatusMsg.controller")
+    u, pr, vr, wd, ta = m.u_rotor_N, m.p_ref_W, m.v_ref_W, m.omega_d_B, m.tau_a_B
+    g, ev, ew, wu = m.gamma, m.e_v_W, m.e_omega_B, m.wrench_unallocated
+    try:  # fast path: arrays of the right shapes
+        ok = (u.shape, pr.shape, vr.shape, wd.shape, ta.shape, g.shape, ev.shape, ew.shape,
+              wu.shape) == _CS_SHAPES
+    except AttributeError:
+        ok = False
+    if not ok:
+        u, pr, vr, wd, ta, g, ev, ew, wu = _arrays(m, _CS_ARRAYS, _CS_SHAPES)
     try:
-        body = _CS.pack(
-            m.t, *_v(m.u_rotor_N, 4, "u_rotor_N"), *_v(m.p_ref_W, 3, "p_ref_W"),
-            *_v(m.v_ref_W, 3, "v_ref_W"), m.T_d_N, *_v(m.omega_d_B, 3, "omega_d_B"), m.T_a_N,
-            *_v(m.tau_a_B, 3, "tau_a_B"), m.k_t, *_v(m.gamma, 8, "gamma"),
-            *_v(m.e_v_W, 3, "e_v_W"), *_v(m.e_omega_B, 3, "e_omega_B"),
-            *_v(m.wrench_unallocated, 4, "wrench_unallocated"), m.nmpc_solve_s,
-            mask, 1 if m.nmpc_ran else 0, int(m.nmpc_status), rows, len(name),
+        fixed = _CS.pack(
+            MAGIC, m.TYPE_ID, m.VERSION, m.seq, m.t, *u.tolist(), *pr.tolist(), *vr.tolist(),
+            m.T_d_N, *wd.tolist(), m.T_a_N, *ta.tolist(), m.k_t, *g.tolist(), *ev.tolist(),
+            *ew.tolist(), *wu.tolist(), m.nmpc_solve_s, mask, 1 if m.nmpc_ran else 0,
+            m.nmpc_status, rows, len(name),
         )
-    except (struct.error, TypeError, ValueError) as exc:
+    except struct.error as exc:
         raise EncodeError(f"ControlStatusMsg: {exc}") from None
-    return b"".join((_hdr(m), body, xp, name))
+    return b"".join((fixed, xp, name))
 
 
 def _dec_cs(buf: bytes, seq: int, version: int) -> ControlStatusMsg:
     if len(buf) < _CS_FIXED:
         raise DecodeError(f"ControlStatusMsg: {len(buf)} bytes, the fixed part needs {_CS_FIXED}")
-    fixed = _CS.unpack_from(buf, HEADER_SIZE)
-    mask, ran, status, rows, nlen = fixed[_CS_FLOATS:]
+    mask, ran, status, rows, nlen = _CS.unpack_from(buf)[4 + _CS_FLOATS:]
     if rows > MAX_X_PRED_ROWS:
         raise DecodeError(f"ControlStatusMsg: {rows} x_pred rows (at most {MAX_X_PRED_ROWS})")
     if mask > 15:
@@ -339,94 +388,95 @@ def _dec_cs(buf: bytes, seq: int, version: int) -> ControlStatusMsg:
     if rows:
         x_pred = np.frombuffer(buf, "<f8", nx, _CS_FIXED).reshape(rows, X_PRED_COLS).copy()
     name = _text(buf[_CS_FIXED + 8 * nx:], "ControlStatusMsg.controller")
-    sat = np.array([mask & 1, mask & 2, mask & 4, mask & 8], dtype=bool)
     return ControlStatusMsg(
         float(a[0]), a[1:5], a[5:8], a[8:11], float(a[11]), a[12:15], float(a[15]), a[16:19],
-        float(a[19]), a[20:28], a[28:31], a[31:34], sat, a[34:38], _bool(ran, "nmpc_ran"),
-        float(a[38]), status, x_pred, name, seq, version,
+        float(a[19]), a[20:28], a[28:31], a[31:34], _SAT[mask].copy(), a[34:38],
+        _bool(ran, "nmpc_ran"), float(a[38]), status, x_pred, name, seq, version,
     )
 
 
 # --- PayloadRequest / PayloadReply --------------------------------------------------------
 
-_PREQ = struct.Struct("<5d")
-_PREP = struct.Struct("<B9dH")
+_PREQ = _packer("5d")
+_PREP = _packer("B9dH")
 
 
 def _enc_preq(m: PayloadRequest) -> bytes:
+    _check_version(m)
+    (pt,) = _arrays(m, (("point_B", 2),), ((2,),))
     try:
-        body = _PREQ.pack(m.mass_kg, m.height_m, *_v(m.point_B, 2, "point_B"), m.impact_time_s)
-    except (struct.error, TypeError) as exc:
+        return _PREQ.pack(MAGIC, m.TYPE_ID, m.VERSION, m.seq, m.mass_kg, m.height_m, *pt.tolist(),
+                          m.impact_time_s)
+    except struct.error as exc:
         raise EncodeError(f"PayloadRequest: {exc}") from None
-    return _hdr(m) + body
 
 
 def _dec_preq(buf: bytes, seq: int, version: int) -> PayloadRequest:
-    _size("PayloadRequest", len(buf), HEADER_SIZE + _PREQ.size)
-    a = _PREQ.unpack_from(buf, HEADER_SIZE)
+    _size("PayloadRequest", len(buf), _PREQ.size)
+    a = _PREQ.unpack(buf)[4:]
     return PayloadRequest(a[0], a[1], np.array(a[2:4]), a[4], seq, version)
 
 
 def _enc_prep(m: PayloadReply) -> bytes:
+    _check_version(m)
     err = _s(m.error, 65535, "PayloadReply.error")
+    dv, dw = _arrays(m, (("dv_W", 3), ("domega_B", 3)), ((3,), (3,)))
     try:
-        body = _PREP.pack(1 if m.ok else 0, m.impact_time_s, m.impact_speed_m_s, m.impulse_Ns,
-                          *_v(m.dv_W, 3, "dv_W"), *_v(m.domega_B, 3, "domega_B"), len(err))
-    except (struct.error, TypeError) as exc:
+        return _PREP.pack(MAGIC, m.TYPE_ID, m.VERSION, m.seq, 1 if m.ok else 0, m.impact_time_s,
+                          m.impact_speed_m_s, m.impulse_Ns, *dv.tolist(), *dw.tolist(),
+                          len(err)) + err
+    except struct.error as exc:
         raise EncodeError(f"PayloadReply: {exc}") from None
-    return _hdr(m) + body + err
 
 
 def _dec_prep(buf: bytes, seq: int, version: int) -> PayloadReply:
-    if len(buf) < HEADER_SIZE + _PREP.size:
+    if len(buf) < _PREP.size:
         raise DecodeError(f"PayloadReply: {len(buf)} bytes is too short")
-    a = _PREP.unpack_from(buf, HEADER_SIZE)
-    start = HEADER_SIZE + _PREP.size
-    _size("PayloadReply", len(buf), start + a[10])
-    return PayloadReply(_bool(a[0], "ok"), _text(buf[start:], "PayloadReply.error"), a[1], a[2],
-                        a[3], np.array(a[4:7]), np.array(a[7:10]), seq, version)
+    a = _PREP.unpack_from(buf)[4:]
+    _size("PayloadReply", len(buf), _PREP.size + a[10])
+    return PayloadReply(_bool(a[0], "ok"), _text(buf[_PREP.size:], "PayloadReply.error"),
+                        a[1], a[2], a[3], np.array(a[4:7]), np.array(a[7:10]), seq, version)
 
 
 # --- ResetRequest / ResetReply ------------------------------------------------------------
 
-_RREQ = struct.Struct("<qB")
-_RREP = struct.Struct("<BdH")
+_RREQ = _packer("qB")
+_RREP = _packer("BdH")
 
 
 def _enc_rreq(m: ResetRequest) -> bytes:
+    _check_version(m)
     name = _s(m.scenario, 255, "ResetRequest.scenario")
     try:
-        body = _RREQ.pack(m.seed, len(name))
+        return _RREQ.pack(MAGIC, m.TYPE_ID, m.VERSION, m.seq, m.seed, len(name)) + name
     except struct.error as exc:
         raise EncodeError(f"ResetRequest: {exc}") from None
-    return _hdr(m) + body + name
 
 
 def _dec_rreq(buf: bytes, seq: int, version: int) -> ResetRequest:
-    start = HEADER_SIZE + _RREQ.size
-    if len(buf) < start:
+    if len(buf) < _RREQ.size:
         raise DecodeError(f"ResetRequest: {len(buf)} bytes is too short")
-    seed, n = _RREQ.unpack_from(buf, HEADER_SIZE)
-    _size("ResetRequest", len(buf), start + n)
-    return ResetRequest(_text(buf[start:], "ResetRequest.scenario"), seed, seq, version)
+    seed, n = _RREQ.unpack_from(buf)[4:]
+    _size("ResetRequest", len(buf), _RREQ.size + n)
+    return ResetRequest(_text(buf[_RREQ.size:], "ResetRequest.scenario"), seed, seq, version)
 
 
 def _enc_rrep(m: ResetReply) -> bytes:
+    _check_version(m)
     err = _s(m.error, 65535, "ResetReply.error")
     try:
-        body = _RREP.pack(1 if m.ok else 0, m.t, len(err))
+        return _RREP.pack(MAGIC, m.TYPE_ID, m.VERSION, m.seq, 1 if m.ok else 0, m.t, len(err)) + err
     except struct.error as exc:
         raise EncodeError(f"ResetReply: {exc}") from None
-    return _hdr(m) + body + err
 
 
 def _dec_rrep(buf: bytes, seq: int, version: int) -> ResetReply:
-    start = HEADER_SIZE + _RREP.size
-    if len(buf) < start:
+    if len(buf) < _RREP.size:
         raise DecodeError(f"ResetReply: {len(buf)} bytes is too short")
-    ok, t, n = _RREP.unpack_from(buf, HEADER_SIZE)
-    _size("ResetReply", len(buf), start + n)
-    return ResetReply(_bool(ok, "ok"), _text(buf[start:], "ResetReply.error"), t, seq, version)
+    ok, t, n = _RREP.unpack_from(buf)[4:]
+    _size("ResetReply", len(buf), _RREP.size + n)
+    return ResetReply(_bool(ok, "ok"), _text(buf[_RREP.size:], "ResetReply.error"), t, seq,
+                      version)
 
 
 # --- dispatch -----------------------------------------------------------------------------

@@ -66,9 +66,108 @@ def _print_impact(r: dict) -> None:
     print("J_S               " + "\n                  ".join(vec(row) for row in r["J_S_kgm2"]))
 
 
+def _speed(text: str) -> float:
+    if text == "max":
+        return float("inf")
+    return positive_float(text)
+
+
+def _start(args) -> int:
+    import dataclasses
+    import logging
+    import signal
+
+    from protocols import zenoh_link as zl
+
+    from .config import load_sim_params
+    from .scenario import Scenario
+    from .server import HIL_PORT_BASE, SimServer
+
+    logging.basicConfig(level=logging.INFO, format="sitl: %(message)s")
+    try:
+        af = load_airframe(args.airframe)
+        sp = load_sim_params(args.sim_params)
+    except ConfigError as exc:
+        fail("sitl start", str(exc))
+    if args.model:
+        sp = dataclasses.replace(sp, physics=dataclasses.replace(sp.physics, model=args.model))
+    d = sp.scenario
+    drop = None
+    if args.scenario != "idle" and not args.no_payload:
+        drop = PayloadDrop(
+            d.payload_mass_kg if args.payload_mass is None else args.payload_mass,
+            d.drop_height_m if args.drop_height is None else args.drop_height,
+            d.impact_time_s if args.drop_time is None else args.drop_time,
+            tuple(d.impact_point_m) if args.impact_point is None else args.impact_point,
+        )
+        try:
+            drop.check(af.cylinder_radius_m)
+        except ValueError as exc:
+            fail("sitl start", str(exc))
+    kw = {"payload": drop, "seed": args.seed}
+    if args.duration is not None:
+        kw["duration_s"] = args.duration
+    sc = Scenario.from_defaults(args.scenario, d, **kw)
+    duration = sc.duration_s if args.duration is not None or args.scenario != "idle" else 1e9
+    zcfg = None
+    if not args.no_zenoh:
+        try:
+            zcfg = zl.make_config(
+                listen=[args.zenoh_listen or zl.sim_endpoint(args.instance)],
+                connect=args.zenoh_connect, config_file=args.zenoh_config)
+        except (ValueError, OSError) as exc:
+            fail("sitl start", f"zenoh: {exc}")
+    server = SimServer(af, sp, sc, sysid=1 + args.instance,
+                       hil_port=args.hil_port or HIL_PORT_BASE + args.instance,
+                       lockstep=not args.no_lockstep, speed=args.speed, duration_s=duration,
+                       zenoh_config=zcfg)
+
+    def _stop(signum, frame):
+        server.stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        rc = server.run()
+    except OSError as exc:
+        fail("sitl start", str(exc))
+    summary = server.summary_json()
+    if args.stats_json:
+        with open(args.stats_json, "w") as fh:
+            fh.write(summary + "\n")
+    print(summary, flush=True)
+    return rc
+
+
 def main(argv: list[str] | None = None) -> int:
     p = Parser(prog="sitl", description="Simulated quadrotor for the DCA-NMPC flight stack.")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=Parser)
+    st = sub.add_parser("start", help="run the simulated vehicle (MAVLink HIL server)")
+    st.add_argument("--instance", type=int, default=0, choices=range(0, 100), metavar="I",
+                    help="instance: HIL port 4560+I, system id 1+I")
+    st.add_argument("--airframe", default=None, help="airframe TOML (default: X650)")
+    st.add_argument("--sim-params", default=None, help="simulator TOML (default: shipped)")
+    st.add_argument("--scenario", choices=("static", "dynamic", "idle"), default="static")
+    st.add_argument("--payload-mass", type=positive_float, default=None, metavar="KG")
+    st.add_argument("--drop-height", type=nonnegative_float, default=None, metavar="M")
+    st.add_argument("--drop-time", type=nonnegative_float, default=None, metavar="S",
+                    help="sim time of impact, s")
+    st.add_argument("--impact-point", type=point2, default=None, metavar="X,Y")
+    st.add_argument("--no-payload", action="store_true")
+    st.add_argument("--seed", type=int, default=0)
+    st.add_argument("--speed", type=_speed, default=1.0, metavar="X|max",
+                    help="sim time per wall time (default 1; max: as fast as possible)")
+    st.add_argument("--no-lockstep", action="store_true", help="free run, like hardware")
+    st.add_argument("--duration", type=positive_float, default=None, metavar="S")
+    st.add_argument("--model", choices=("paper", "rigid"), default=None)
+    st.add_argument("--hil-port", type=int, default=None, help="override the HIL TCP port")
+    st.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
+                    help="zenoh endpoint to listen on (default tcp/127.0.0.1 by instance)")
+    st.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT")
+    st.add_argument("--zenoh-config", default=None, metavar="FILE",
+                    help="zenoh config file (several hosts); replaces the embedded default")
+    st.add_argument("--no-zenoh", action="store_true")
+    st.add_argument("--stats-json", default=None, metavar="PATH")
     im = sub.add_parser("impact", help="effect of one payload drop on the hovering vehicle")
     im.add_argument("--mass", type=positive_float, required=True, help="payload mass, kg")
     im.add_argument("--height", type=nonnegative_float, required=True, help="drop height, m")
@@ -77,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     im.add_argument("--airframe", default=None, help="airframe TOML file (default: X650)")
     im.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = p.parse_args(argv)
+    if args.cmd == "start":
+        return _start(args)
     if args.cmd == "impact":
         report = _impact_report(args)
         if args.json:

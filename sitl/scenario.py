@@ -1,6 +1,8 @@
 """Scenarios as data: the paper's static and dynamic cases (Sec. IV-B).
 
 * static: start hovering at rest; the payload hits at t_impact.
+* idle: on the ground at the origin, rotors stopped, no payload: waiting
+  for a ground station to arm and take off.
 * dynamic: start on a circle of radius r at speed s (counter-clockwise seen
   from above, centre at the start altitude, yaw 0), with the attitude and body
   rate that the circle's differential flatness gives (Mellinger & Kumar 2011).
@@ -17,7 +19,7 @@ from protocols.rotation import quat_log, quat_mul, rot_to_quat
 
 from .config import ScenarioDefaults
 
-KINDS = ("static", "dynamic")
+KINDS = ("static", "dynamic", "idle")
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,8 @@ class Scenario:
 
     def initial_state(self, mass_kg: float, g: float):
         """(p_W, q_WB, v_W, omega_B, T) at t = 0."""
+        if self.kind == "idle":
+            return (np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3), 0.0)
         if self.kind == "static":
             return (np.array([0.0, 0.0, self.altitude_m]), np.array([1.0, 0.0, 0.0, 0.0]),
                     np.zeros(3), np.zeros(3), mass_kg * g)

@@ -78,6 +78,7 @@ class Simulation:
         self.payload_p_W = np.full(3, np.nan)
         self.payload_v_W = np.zeros(3)
         self.impact_event: ImpactEvent | None = None
+        self.touchdowns: list[tuple[float, float]] = []  # (t, speed) of hard touchdowns
         if scenario.payload is not None:
             self.schedule_drop(scenario.payload)
 
@@ -176,6 +177,8 @@ class Simulation:
             self._fall_step()
         self.stepper.step()
         self.k += 1
+        if self.stepper.x[2] < 0.0:
+            self._ground()
         if self._drop is not None:
             if self.payload_state == "none" and self.k >= self._k_release:
                 self._release()
@@ -183,14 +186,36 @@ class Simulation:
                 self._impact()
                 self._drop = None
 
+    def _ground(self) -> None:
+        """Flat ground at z = 0 (a simple contact model, not in the paper).
+
+        Touching down stops the vertical motion; while the rotors cannot lift
+        the vehicle it rests level (yaw kept) without sliding or spinning.
+        The touchdown speed is recorded.
+        """
+        x = self.stepper.x
+        if x[dyn.V_W][2] < -0.05:
+            self.touchdowns.append((self.t, float(-x[dyn.V_W][2])))
+        x[2] = 0.0
+        x[9] = max(x[9], 0.0)
+        thrust = float(np.sum(x[dyn.F_ROT]))
+        if thrust < self.mass.mass_kg * self.g:
+            w, qx, qy, qz = x[dyn.Q_WB]
+            yaw = np.arctan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            x[dyn.Q_WB] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+            x[dyn.V_W] = 0.0
+            x[dyn.OMEGA_B] = 0.0
+
+    @property
+    def on_ground(self) -> bool:
+        return self.stepper.x[2] <= 0.0
+
     def advance(self, u_rotor_N: np.ndarray | None = None, n_steps: int | None = None) -> None:
         """Hold the command for one sample period (or n_steps physics steps)."""
         if u_rotor_N is not None:
             self.set_command(u_rotor_N)
         for _ in range(self.steps_per_sample if n_steps is None else n_steps):
             self.step()
-            if self.payload_state == "attached":
-                self.payload_p_W = self._attached_point_W()
 
     def _attached_point_W(self) -> np.ndarray:
         x = self.stepper.x
@@ -200,6 +225,8 @@ class Simulation:
     # -- outputs ----------------------------------------------------------
     def truth(self) -> Truth:
         x = self.stepper.x
+        if self.payload_state == "attached":  # it moves with the body
+            self.payload_p_W = self._attached_point_W()
         return Truth(
             t=self.t,
             p_W=x[dyn.P_W].copy(),

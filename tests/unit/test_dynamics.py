@@ -190,3 +190,18 @@ def dyn_rot(q):
     from protocols.rotation import quat_to_rot
 
     return quat_to_rot(q)
+
+
+def test_idle_vehicle_rests_on_the_ground_and_lifts_off_with_thrust():
+    sim = _sim("idle", payload=None)
+    for _ in range(500):
+        sim.advance(np.zeros(4))
+    tr = sim.truth()
+    assert sim.on_ground and tr.p_W == pytest.approx(np.zeros(3))
+    assert np.linalg.norm(tr.v_W) == 0.0
+    for _ in range(250):  # 0.5 s at 1.3 x weight
+        sim.advance(np.full(4, 1.3 * AF.mass_kg * G0 / 4))
+    assert sim.truth().p_W[2] > 0.1
+    for _ in range(1500):  # rotors off: falls back and rests
+        sim.advance(np.zeros(4))
+    assert sim.on_ground and sim.touchdowns and sim.touchdowns[-1][1] > 0.5

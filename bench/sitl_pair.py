@@ -1,0 +1,265 @@
+"""The SITL pair as processes: ``sitl start`` + ``flightstack start`` over MAVLink HIL.
+
+python -m bench.sitl_pair --scenario static|dynamic [--mass KG --height M | --no-payload]
+    [--controller dca] [--seed N] [--speed X|max] [--no-lockstep] [--duration S]
+    --json PATH
+
+Both processes get free loopback ports (HIL TCP, zenoh). Truth and the
+controller's status are read from zenoh; MAE_v and MAE_p are computed on the
+true state against the reference the controller flew (eqs. 26-27), as the
+in-process closed loop does. ``realtime_factor`` is sim seconds per wall
+second; ``late_sample_rate`` and the flight stack's ``nmpc_deadline_misses``
+(samples with an NMPC solve whose step overran the 2 ms inner period) come
+from the processes' own summaries.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from protocols import messages as msgs
+from protocols import zenoh_link as zl
+from protocols.cli import Parser, nonnegative_float, positive_float
+
+from .common import write_json
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for_line(path: Path, text: str, timeout_s: float,
+                  proc: subprocess.Popen | None = None) -> None:
+    """Wait until a process's log file holds ``text`` (without touching its sockets)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"process exited with {proc.returncode}: "
+                               f"{path.read_text(errors='replace')[-2000:]}")
+        time.sleep(0.05)
+    raise TimeoutError(f"{text!r} not in {path} after {timeout_s} s")
+
+
+class Recorder:
+    """Collects truth and controller status from zenoh (peer, loopback, no multicast)."""
+
+    def __init__(self, endpoint: str, sysid: int = 1):
+        import zenoh
+
+        self.truth: list[msgs.TruthMsg] = []
+        self.status: list[msgs.ControlStatusMsg] = []
+        self.truth_seq = zl.SequenceCounter()
+        self.status_seq = zl.SequenceCounter()
+        self._lock = threading.Lock()
+        self.session = zenoh.open(zl.make_config(listen=None, connect=[endpoint]))
+        self._subs = [
+            self.session.declare_subscriber(zl.key(sysid, zl.TRUTH), self._on_truth),
+            self.session.declare_subscriber(zl.key(sysid, zl.CONTROL_STATUS), self._on_status),
+        ]
+
+    def _on_truth(self, sample) -> None:
+        m = msgs.decode(bytes(sample.payload.to_bytes()), msgs.TruthMsg)
+        with self._lock:
+            self.truth.append(m)
+            self.truth_seq.update(m.seq)
+
+    def _on_status(self, sample) -> None:
+        m = msgs.decode(bytes(sample.payload.to_bytes()), msgs.ControlStatusMsg)
+        with self._lock:
+            self.status.append(m)
+            self.status_seq.update(m.seq)
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.session.close()
+
+
+class Pair:
+    """Start sitl and flightstack as child processes on free loopback ports."""
+
+    def __init__(self, sitl_args: list[str], fs_args: list[str], record: bool = True,
+                 log_dir: Path | None = None):
+        self.hil_port = free_port()
+        self.zenoh_port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.zenoh_port}"
+        self.fs_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.sitl_args = sitl_args
+        self.fs_args = fs_args
+        self.record = record
+        self._tmp = None
+        if log_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="sitl-pair-")
+            log_dir = Path(self._tmp.name)
+        self.log_dir = Path(log_dir)
+        self._files: list = []
+        self.sitl: subprocess.Popen | None = None
+        self.fs: subprocess.Popen | None = None
+        self.recorder: Recorder | None = None
+
+    def _popen(self, args: list[str], name: str) -> subprocess.Popen:
+        """Start ``python -m args``; stdout and stderr go to files (a full pipe blocks)."""
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        out = open(self.log_dir / f"{name}.out", "w")  # noqa: SIM115 - closed in __exit__
+        err = open(self.log_dir / f"{name}.err", "w")  # noqa: SIM115
+        self._files += [out, err]
+        return subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, env=env, stdout=out,
+                                stderr=err, text=True)
+
+    def log(self, name: str, stream: str = "err") -> str:
+        p = self.log_dir / f"{name}.{stream}"
+        return p.read_text(errors="replace") if p.exists() else ""
+
+    def start_sitl(self) -> None:
+        self.sitl = self._popen(["sitl.cli", "start", "--hil-port", str(self.hil_port),
+                                 "--zenoh-listen", self.endpoint, *self.sitl_args], "sitl")
+        wait_for_line(self.log_dir / "sitl.err", "HIL server on", 60.0, self.sitl)
+        if self.record:
+            self.recorder = Recorder(self.endpoint)
+            time.sleep(0.5)  # let the subscriptions reach the publisher before samples flow
+
+    def start_flightstack(self) -> None:
+        self.fs = self._popen(["flightstack.cli", "start", "--sim",
+                               f"tcp:127.0.0.1:{self.hil_port}", "--zenoh-connect",
+                               self.endpoint, "--zenoh-listen", self.fs_endpoint,
+                               *self.fs_args], "flightstack")
+
+    def __enter__(self) -> Pair:
+        self.start_sitl()
+        self.start_flightstack()
+        return self
+
+    def wait_sitl(self, timeout_s: float) -> tuple[int, str, str]:
+        rc = self.sitl.wait(timeout=timeout_s)
+        return rc, self.log("sitl", "out"), self.log("sitl")
+
+    def wait_flightstack(self, timeout_s: float) -> tuple[int, str, str]:
+        rc = self.fs.wait(timeout=timeout_s)
+        return rc, self.log("flightstack", "out"), self.log("flightstack")
+
+    def __exit__(self, *exc) -> None:
+        for p in (self.fs, self.sitl):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in (self.fs, self.sitl):
+            if p is not None:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        if self.recorder is not None:
+            self.recorder.close()
+        for fh in self._files:
+            fh.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+
+def last_json(text: str) -> dict:
+    for line in reversed(text.strip().splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            return json.loads(line)
+    return {}
+
+
+def metrics(truth: list[msgs.TruthMsg], status: list[msgs.ControlStatusMsg]) -> dict:
+    ref = {round(s.t * 1e6): (s.p_ref_W, s.v_ref_W) for s in status}
+    e_p, e_v = [], []
+    for m in truth:
+        r = ref.get(round(m.t * 1e6))
+        if r is None:
+            continue
+        e_p.append(np.linalg.norm(m.p_W - r[0]))
+        e_v.append(np.linalg.norm(m.v_W - r[1]))
+    e_p, e_v = np.array(e_p), np.array(e_v)
+    if not len(e_p):
+        return {"mae_v_cm_s": float("nan"), "mae_p_cm": float("nan"), "samples": 0}
+    return {"mae_v_cm_s": float(100 * e_v.mean()), "mae_p_cm": float(100 * e_p.mean()),
+            "max_pos_err_cm": float(100 * e_p.max()), "samples": int(len(e_p)),
+            "failed": bool(e_p.max() > 5.0 or not np.isfinite(e_p).all())}
+
+
+def run_pair(scenario="static", mass=None, height=None, payload=True, controller="dca",
+             seed=0, speed="max", lockstep=True, duration=10.0, timeout_s=600.0) -> dict:
+    sitl_args = ["--scenario", scenario, "--seed", str(seed), "--speed", str(speed),
+                 "--duration", str(duration)]
+    if not lockstep:
+        sitl_args.append("--no-lockstep")
+    if not payload:
+        sitl_args.append("--no-payload")
+    if mass is not None:
+        sitl_args += ["--payload-mass", str(mass)]
+    if height is not None:
+        sitl_args += ["--drop-height", str(height)]
+    fs_args = ["--scenario", scenario, "--controller", controller]
+    with Pair(sitl_args, fs_args) as pair:
+        rc_s, out_s, err_s = pair.wait_sitl(timeout_s)
+        rc_f, out_f, err_f = pair.wait_flightstack(30.0)
+        time.sleep(0.2)
+        rec = pair.recorder
+        sim_stats, fs_stats = last_json(out_s), last_json(out_f)
+        res = metrics(rec.truth, rec.status)
+        res.update({
+            "scenario": scenario, "controller": controller, "seed": seed, "speed": speed,
+            "lockstep": lockstep,
+            "mass_kg": mass, "height_m": height,
+            "sim_s": sim_stats.get("sim_s"), "wall_s": sim_stats.get("wall_s"),
+            "realtime_factor": sim_stats.get("realtime_factor"),
+            "late_sample_rate": sim_stats.get("late_sample_rate"),
+            "late_samples": sim_stats.get("late_samples"),
+            "nmpc_deadline_misses": fs_stats.get("nmpc_deadline_misses"),
+            "deadline_misses": fs_stats.get("deadline_misses"),
+            "step_s_max": fs_stats.get("step_s_max"),
+            "truth_msgs": len(rec.truth), "status_msgs": len(rec.status),
+            "truth_gaps": rec.truth_seq.gaps, "status_gaps": rec.status_seq.gaps,
+            "sitl_rc": rc_s, "flightstack_rc": rc_f,
+        })
+        if rc_s != 0:
+            res["sitl_stderr"] = err_s[-2000:]
+        res["_truth"] = rec.truth
+    return res
+
+
+def main(argv=None) -> int:
+    ap = Parser(prog="bench.sitl_pair", description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", choices=("static", "dynamic"), default="static")
+    ap.add_argument("--mass", type=positive_float, default=None)
+    ap.add_argument("--height", type=nonnegative_float, default=None)
+    ap.add_argument("--no-payload", action="store_true")
+    ap.add_argument("--controller", default="dca")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--speed", default="max")
+    ap.add_argument("--no-lockstep", action="store_true")
+    ap.add_argument("--duration", type=positive_float, default=10.0)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    res = run_pair(a.scenario, a.mass, a.height, not a.no_payload, a.controller, a.seed,
+                   a.speed, not a.no_lockstep, a.duration)
+    res.pop("_truth")
+    json.dump(res, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    write_json(a.json, res)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,198 @@
+"""The flight-stack process: HIL client, the controller at its rates, zenoh status.
+
+It connects to the simulator's HIL server (retrying until it is there) and
+runs the controller on the simulator's sample timestamps, never the wall
+clock: each ODOMETRY (the last message of a sample) triggers one controller
+step, answered at once by HIL_ACTUATOR_CONTROLS with the same ``time_usec``.
+HIL_SENSOR is read for the IMU; HIL_STATE_QUATERNION (ground truth) is not
+used for control. Time going backwards (a simulator reset) resets the
+controller. The cascade's status record is published on zenoh
+(``quad/<sysid>/control/status``) every sample, with a sequence number.
+
+When the simulator link is lost the flight stack stops commanding, says so
+and exits (exit code 3).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+from flightstack.control.registry import make_controller
+from flightstack.control.types import Measurement
+from flightstack.params import FlightParams
+from protocols import mavlink as mav
+from protocols import messages as msgs
+from protocols import zenoh_link as zl
+
+log = logging.getLogger("flightstack")
+
+EXIT_SIM_LOST = 3
+AUTOPILOT_COMPONENT = 1
+
+
+@dataclass
+class NodeStats:
+    samples: int = 0
+    nmpc_runs: int = 0
+    deadline_misses: int = 0  # samples whose step took longer than the inner period
+    nmpc_deadline_misses: int = 0  # of those, samples where the NMPC ran
+    bad_messages: int = 0
+    resets: int = 0
+    step_s_max: float = 0.0
+    status_published: int = 0
+    connect_attempts: int = 0
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+class FlightNode:
+    def __init__(
+        self,
+        params: FlightParams,
+        controller: str,
+        trajectory,
+        *,
+        sysid: int = 1,
+        sim_addr: tuple[str, int] = ("127.0.0.1", 4560),
+        zenoh_config=None,
+        armed: bool = True,
+        connect_timeout_s: float | None = None,
+    ):
+        self.params = params
+        self.controller = make_controller(controller, params, trajectory)
+        self.sysid = sysid
+        self.sim_addr = sim_addr
+        self.zenoh_config = zenoh_config
+        self.armed = armed
+        self.connect_timeout_s = connect_timeout_s
+        self.f_max = params.vehicle.f_max_N
+        self.inner_period_s = 1.0 / params.cascade.inner_rate_hz
+        self.stats = NodeStats()
+        self.stop = threading.Event()
+        self.link = mav.Link(sysid, AUTOPILOT_COMPONENT)
+        self._last_t = -1.0
+        self._status_seq = 0
+        self._pub = None
+        self.imu: mav.HilSensor | None = None
+
+    def _connect(self) -> socket.socket | None:
+        t0 = time.monotonic()
+        said = False
+        while not self.stop.is_set():
+            self.stats.connect_attempts += 1
+            try:
+                s = socket.create_connection(self.sim_addr, timeout=1.0)
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                s.setblocking(False)
+                log.info("connected to the simulator at tcp:%s:%d", *self.sim_addr)
+                return s
+            except OSError:
+                if not said:
+                    log.info("waiting for the simulator at tcp:%s:%d", *self.sim_addr)
+                    said = True
+                if (self.connect_timeout_s is not None
+                        and time.monotonic() - t0 > self.connect_timeout_s):
+                    return None
+                self.stop.wait(0.2)
+        return None
+
+    def _on_odometry(self, m, conn: socket.socket) -> None:
+        try:
+            od = mav.decode_odometry(m)
+        except mav.HilDecodeError as exc:
+            self.stats.bad_messages += 1
+            log.warning("bad odometry ignored: %s", exc)
+            return
+        t = od.time_usec * 1e-6
+        if t < self._last_t:
+            log.info("simulator time went back (%.3f -> %.3f s): controller reset",
+                     self._last_t, t)
+            self.controller.reset()
+            self.stats.resets += 1
+        self._last_t = t
+        meas = Measurement(t, od.p_W, od.q_WB, od.v_W, od.omega_B)
+        t0 = time.perf_counter()
+        u_N, st = self.controller.step(meas)
+        dt = time.perf_counter() - t0
+        reply = self.link.encode(
+            mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, self.armed, lockstep=True))
+        conn.sendall(reply)
+        self.stats.samples += 1
+        self.stats.step_s_max = max(self.stats.step_s_max, dt)
+        if st.nmpc_ran:
+            self.stats.nmpc_runs += 1
+        if dt > self.inner_period_s:
+            self.stats.deadline_misses += 1
+            if st.nmpc_ran:
+                self.stats.nmpc_deadline_misses += 1
+        if self._pub is not None:
+            # The prediction (21 x 13) only with the sample that computed it.
+            rec = st if st.nmpc_ran else dataclasses.replace(st, x_pred=None)
+            m_out = msgs.ControlStatusMsg.from_record(rec, self.controller.name,
+                                                      self._status_seq)
+            self._status_seq += 1
+            self._pub.put(msgs.encode(m_out))
+            self.stats.status_published += 1
+
+    def _serve(self, conn: socket.socket) -> str:
+        while not self.stop.is_set():
+            r, _, _ = select.select([conn], [], [], 0.5)
+            if not r:
+                continue
+            try:
+                data = conn.recv(65536)
+            except OSError:
+                return "lost"
+            if not data:
+                return "lost"
+            for m in self.link.feed(data):
+                mid = m.get_msgId()
+                if mid == mav.mavlink.MAVLINK_MSG_ID_ODOMETRY:
+                    try:
+                        self._on_odometry(m, conn)
+                    except OSError:
+                        return "lost"
+                elif mid == mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+                    try:
+                        self.imu = mav.decode_hil_sensor(m)
+                    except mav.HilDecodeError:
+                        self.stats.bad_messages += 1
+        return "stopped"
+
+    def run(self) -> int:
+        import zenoh
+
+        session = zenoh.open(self.zenoh_config) if self.zenoh_config is not None else None
+        try:
+            if session is not None:
+                self._pub = session.declare_publisher(zl.key(self.sysid, zl.CONTROL_STATUS))
+            conn = self._connect()
+            if conn is None:
+                if self.stop.is_set():
+                    return 0
+                log.error("no simulator at tcp:%s:%d", *self.sim_addr)
+                return EXIT_SIM_LOST
+            with conn:
+                why = self._serve(conn)
+            if why == "lost":
+                log.error("simulator link lost at t=%.3f s: stopped commanding", self._last_t)
+                return EXIT_SIM_LOST
+            return 0
+        finally:
+            if self._pub is not None:
+                self._pub.undeclare()
+            if session is not None:
+                session.close()
+
+    def summary_json(self) -> str:
+        return json.dumps(self.stats.as_dict())
+
+

@@ -1,0 +1,343 @@
+"""The simulator process: MAVLink 2 HIL server on TCP, zenoh for truth and control.
+
+As PX4 SITL: the simulator listens on TCP 127.0.0.1:4560+I and the flight
+stack connects. Every sample (500 Hz) the simulator sends, stamped with the
+sim ``time_usec``: HIL_SENSOR (IMU), HIL_STATE_QUATERNION (ground truth) and
+ODOMETRY last (the noisy motion-capture state the controller uses, which is
+also the flight stack's trigger). It receives HIL_ACTUATOR_CONTROLS.
+
+* Lockstep (default): physics advances past a sample only once the actuator
+  message answering that sample (same ``time_usec``) has arrived, so a run is
+  deterministic whatever the machine's load.
+* ``--no-lockstep``: free running. Each of the sample's physics steps waits
+  for its wall-clock time and uses the newest command received; a sample
+  whose answer has not arrived before the next sample is due is *late* (the
+  previous command was held) and is counted.
+* Pacing is separate: ``speed`` keeps sim time at ``speed`` times the wall
+  clock; ``inf`` runs as fast as the pair can go.
+
+zenoh (``quad/<sysid>/``): ``truth`` every sample, with a sequence number;
+queryables ``sim/payload`` (drop a payload now or at a time; replies with the
+computed impact) and ``sim/reset``.
+
+When the flight stack disconnects the simulator says so and waits for it to
+come back (it keeps its state; lockstep means no time passes meanwhile).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from protocols import mavlink as mav
+from protocols import messages as msgs
+from protocols import zenoh_link as zl
+
+from .airframe import Airframe
+from .config import SimParams
+from .payload import fall_time, impact, impact_speed
+from .scenario import PayloadDrop, Scenario
+from .sim import Simulation
+
+log = logging.getLogger("sitl")
+
+HIL_PORT_BASE = 4560
+SIM_COMPONENT = 1  # the simulator's MAVLink component id on the HIL link
+
+
+@dataclass
+class ServerStats:
+    samples: int = 0
+    late_samples: int = 0
+    commands: int = 0
+    bad_commands: int = 0
+    connections: int = 0
+    disconnects: int = 0
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    truth_published: int = 0
+    events: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "events"}
+        d["realtime_factor"] = self.sim_s / self.wall_s if self.wall_s > 0 else float("nan")
+        d["late_sample_rate"] = self.late_samples / self.samples if self.samples else 0.0
+        d["events"] = self.events
+        return d
+
+
+class SimServer:
+    def __init__(
+        self,
+        airframe: Airframe,
+        params: SimParams,
+        scenario: Scenario,
+        *,
+        sysid: int = 1,
+        hil_port: int = HIL_PORT_BASE,
+        lockstep: bool = True,
+        speed: float = 1.0,
+        duration_s: float | None = None,
+        zenoh_config=None,
+    ):
+        self.airframe = airframe
+        self.params = params
+        self.scenario = scenario
+        self.sysid = sysid
+        self.hil_port = hil_port
+        self.lockstep = lockstep
+        self.speed = speed
+        self.duration_s = scenario.duration_s if duration_s is None else duration_s
+        self.zenoh_config = zenoh_config
+        self.sim = Simulation(airframe, params, scenario)
+        self.f_max = airframe.f_max_N
+        self.stats = ServerStats()
+        self.stop = threading.Event()
+        self._lock = threading.Lock()  # guards self.sim against the zenoh callbacks
+        self._link = mav.Link(sysid, SIM_COMPONENT)
+        self._u_N = self.sim.truth().u_rotor  # held command (the scenario's trim)
+        self._truth_seq = 0
+        self._pub = None
+        self._pending: tuple[int, int, bytes] | None = None  # (k, time_usec, sample bytes)
+
+    # -- zenoh ------------------------------------------------------------
+    def _payload_query(self, query) -> None:
+        try:
+            req = msgs.decode(bytes(query.payload.to_bytes()), msgs.PayloadRequest)
+            reply = self._drop(req)
+        except msgs.DecodeError as exc:
+            reply = msgs.PayloadReply(False, f"bad request: {exc}", *([math.nan] * 3),
+                                      np.full(3, math.nan), np.full(3, math.nan))
+        query.reply(query.key_expr, msgs.encode(reply))
+
+    def _drop(self, req: msgs.PayloadRequest) -> msgs.PayloadReply:
+        nan3 = np.full(3, math.nan)
+        g = self.sim.g
+        with self._lock:
+            t_now = self.sim.t
+            t_imp = req.impact_time_s
+            if not math.isfinite(t_imp):
+                # "now": released at the next physics step, it hits sqrt(2 h / g) later.
+                t_imp = t_now + self.sim.dt + fall_time(max(req.height_m, 0.0), g)
+            drop = PayloadDrop(req.mass_kg, req.height_m, t_imp, tuple(req.point_B))
+            try:
+                t_used = self.sim.schedule_drop(drop)
+            except ValueError as exc:
+                return msgs.PayloadReply(False, str(exc), math.nan, math.nan, math.nan, nan3,
+                                         nan3)
+            tr = self.sim.truth()
+        # The impact it will make on the vehicle as it flies now (attitude, rates).
+        v_P = np.array([0.0, 0.0, -impact_speed(req.height_m, g)])
+        r_BP = np.array([req.point_B[0], req.point_B[1], 0.0])
+        res = impact(self.sim.mass.mass_kg, self.sim.mass.J_S_B, req.mass_kg, r_BP, tr.q_WB,
+                     tr.v_W, tr.omega_B, v_P)
+        self.stats.events.append({"t": t_now, "event": "payload scheduled", "impact_t": t_used,
+                                  "mass_kg": req.mass_kg, "height_m": req.height_m})
+        log.info("payload %.3f kg from %.2f m scheduled to hit at t=%.3f s", req.mass_kg,
+                 req.height_m, t_used)
+        return msgs.PayloadReply(True, "", t_used, float(-v_P[2]), res.impulse_Ns, res.dv_W,
+                                 res.domega_B)
+
+    def _reset_query(self, query) -> None:
+        try:
+            req = msgs.decode(bytes(query.payload.to_bytes()), msgs.ResetRequest)
+            kw = {}
+            if req.seed >= 0:
+                kw["seed"] = req.seed
+            sc = self.scenario
+            if req.scenario:
+                sc = Scenario.from_defaults(req.scenario, self.params.scenario,
+                                            seed=kw.get("seed", sc.seed))
+            elif kw:
+                sc = Scenario(sc.kind, sc.duration_s, sc.altitude_m, sc.circle_radius_m,
+                              sc.circle_speed_m_s, sc.payload, kw["seed"])
+            with self._lock:
+                self.scenario = sc
+                self.sim = Simulation(self.airframe, self.params, sc)
+                self._u_N = self.sim.truth().u_rotor
+            reply = msgs.ResetReply(True, "", 0.0)
+            self.stats.events.append({"event": "reset", "scenario": sc.kind, "seed": sc.seed})
+        except (msgs.DecodeError, ValueError) as exc:
+            reply = msgs.ResetReply(False, str(exc), math.nan)
+        query.reply(query.key_expr, msgs.encode(reply))
+
+    def _publish_truth(self) -> None:
+        if self._pub is None:
+            return
+        m = msgs.TruthMsg.from_record(self.sim.truth(), self._truth_seq)
+        self._truth_seq += 1
+        self._pub.put(msgs.encode(m))
+        self.stats.truth_published += 1
+
+    # -- HIL --------------------------------------------------------------
+    def _sample_bytes(self) -> tuple[int, bytes]:
+        s = self.sim.sample()
+        tr = self.sim.truth()
+        t_usec = round(s.t * 1e6)
+        link = self._link
+        data = b"".join((
+            link.encode(mav.hil_sensor(t_usec, s.accel_B, s.omega_B, s.q_WB, s.p_W[2])),
+            link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W, tr.omega_B)),
+            link.encode(mav.odometry(t_usec, s.p_W, s.q_WB, s.v_W, s.omega_B)),
+        ))
+        return t_usec, data
+
+    def _take_commands(self, messages, t_usec: int) -> bool:
+        """Apply actuator messages; True when one answers sample t_usec."""
+        answered = False
+        for m in messages:
+            if m.get_msgId() != mav.mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                continue
+            try:
+                t_cmd, u01, _armed = mav.decode_actuators(m)
+            except mav.HilDecodeError as exc:
+                self.stats.bad_commands += 1
+                log.warning("bad actuator message ignored: %s", exc)
+                continue
+            self.stats.commands += 1
+            if t_cmd > t_usec:
+                continue  # from the future: not ours (a stale reset); ignore
+            with self._lock:
+                self._u_N = u01 * self.f_max
+            if t_cmd == t_usec:
+                answered = True
+        return answered
+
+    def _serve(self, conn: socket.socket) -> str:
+        """Run the lockstep / free-running loop on one connection; returns why it ended."""
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.setblocking(False)
+        rd = self._link
+        wall0 = time.perf_counter()
+        sim0 = self.sim.t
+        paced = math.isfinite(self.speed)
+        end_k = round(self.duration_s / self.sim.dt)
+        while not self.stop.is_set():
+            if self.sim.k >= end_k:
+                return "duration reached"
+            with self._lock:
+                if self._pending is not None and self._pending[0] == self.sim.k:
+                    # Not answered before a disconnect: the same sample again (the
+                    # measurement of t_k is drawn once, so reconnecting changes nothing).
+                    _, t_usec, data = self._pending
+                else:
+                    t_usec, data = self._sample_bytes()
+                    self._pending = (self.sim.k, t_usec, data)
+                    self._publish_truth()
+            try:
+                conn.sendall(data)
+            except OSError:
+                return "flight stack disconnected"
+            self.stats.samples += 1
+            answered = False
+            if self.lockstep:
+                while not answered:
+                    if self.stop.is_set():
+                        return "stopped"
+                    r, _, _ = select.select([conn], [], [], 0.5)
+                    if not r:
+                        continue
+                    try:
+                        data_in = conn.recv(65536)
+                    except OSError:
+                        return "flight stack disconnected"
+                    if not data_in:
+                        return "flight stack disconnected"
+                    answered = self._take_commands(rd.feed(data_in), t_usec)
+                with self._lock:
+                    self.sim.advance(self._u_N)
+            else:
+                # Free running: each physics step at its wall time, newest command.
+                t_sample_wall = wall0 + (self.sim.t - sim0) / self.speed if paced else None
+                for j in range(self.sim.steps_per_sample):
+                    deadline = (t_sample_wall + j * self.sim.dt / self.speed) if paced else 0.0
+                    while True:
+                        timeout = max(0.0, deadline - time.perf_counter()) if paced else 0.0
+                        r, _, _ = select.select([conn], [], [], timeout)
+                        if not r:
+                            break
+                        try:
+                            data_in = conn.recv(65536)
+                        except OSError:
+                            return "flight stack disconnected"
+                        if not data_in:
+                            return "flight stack disconnected"
+                        answered |= self._take_commands(rd.feed(data_in), t_usec)
+                        if not paced:
+                            break
+                    with self._lock:
+                        self.sim.set_command(self._u_N)
+                        self.sim.step()
+                if not answered:
+                    self.stats.late_samples += 1
+            self.stats.sim_s = self.sim.t
+            self.stats.wall_s = time.perf_counter() - wall0
+            if paced and self.lockstep:
+                ahead = wall0 + (self.sim.t - sim0) / self.speed - time.perf_counter()
+                if ahead > 0:
+                    time.sleep(ahead)
+        return "stopped"
+
+    def run(self) -> int:
+        """Serve until the duration is reached or stop is set. Returns an exit code."""
+        import zenoh
+
+        session = zenoh.open(self.zenoh_config) if self.zenoh_config is not None else None
+        decls = []
+        try:
+            if session is not None:
+                self._pub = session.declare_publisher(zl.key(self.sysid, zl.TRUTH))
+                decls.append(self._pub)
+                decls.append(session.declare_queryable(zl.key(self.sysid, zl.SIM_PAYLOAD),
+                                                       self._payload_query))
+                decls.append(session.declare_queryable(zl.key(self.sysid, zl.SIM_RESET),
+                                                       self._reset_query))
+            return self._accept_loop()
+        finally:
+            for d in decls:
+                try:
+                    d.undeclare()
+                except Exception:  # noqa: BLE001 - closing anyway
+                    pass
+            if session is not None:
+                session.close()
+
+    def _accept_loop(self) -> int:
+        srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind(("127.0.0.1", self.hil_port))
+        srv.listen(1)
+        srv.settimeout(0.2)
+        log.info("HIL server on tcp:127.0.0.1:%d (%s, speed %s)", self.hil_port,
+                 "lockstep" if self.lockstep else "free running", self.speed)
+        try:
+            while not self.stop.is_set():
+                try:
+                    conn, addr = srv.accept()
+                except TimeoutError:
+                    continue
+                self.stats.connections += 1
+                log.info("flight stack connected from %s:%d", *addr)
+                with conn:
+                    why = self._serve(conn)
+                if why == "flight stack disconnected":
+                    self.stats.disconnects += 1
+                    log.warning("flight stack disconnected at t=%.3f s; waiting for it",
+                                self.sim.t)
+                    continue
+                log.info("%s at t=%.3f s", why, self.sim.t)
+                return 0
+            return 0
+        finally:
+            srv.close()
+
+    def summary_json(self) -> str:
+        return json.dumps(self.stats.as_dict())
