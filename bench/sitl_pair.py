@@ -44,11 +44,11 @@ def free_port() -> int:
 
 
 def wait_for_line(path: Path, text: str, timeout_s: float,
-                  proc: subprocess.Popen | None = None) -> None:
-    """Wait until a process's log file holds ``text`` (without touching its sockets)."""
+                  proc: subprocess.Popen | None = None, count: int = 1) -> None:
+    """Wait until a process's log file holds ``text`` ``count`` times (sockets untouched)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
-        if path.exists() and text in path.read_text(errors="replace"):
+        if path.exists() and path.read_text(errors="replace").count(text) >= count:
             return
         if proc is not None and proc.poll() is not None:
             raise RuntimeError(f"process exited with {proc.returncode}: "

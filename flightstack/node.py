@@ -4,8 +4,8 @@ It connects to the simulator's HIL server (retrying until it is there) and
 runs the controller on the simulator's sample timestamps, never the wall
 clock: each ODOMETRY (the last message of a sample) triggers one controller
 step, answered at once by HIL_ACTUATOR_CONTROLS with the same ``time_usec``.
-HIL_SENSOR is read for the IMU; HIL_STATE_QUATERNION (ground truth) is not
-used for control. Time going backwards (a simulator reset) resets the
+HIL_SENSOR (IMU) and HIL_STATE_QUATERNION (ground truth) are CRC-checked
+and kept raw, not used for control. Time going backwards (a simulator reset) resets the
 controller. The cascade's status record is published on zenoh
 (``quad/<sysid>/control/status``) every sample, with a sequence number.
 
@@ -46,6 +46,8 @@ class NodeStats:
     bad_messages: int = 0
     resets: int = 0
     step_s_max: float = 0.0
+    step_s_total: float = 0.0  # controller steps
+    busy_s: float = 0.0  # handling samples: decode, step, reply, status
     status_published: int = 0
     connect_attempts: int = 0
 
@@ -77,11 +79,14 @@ class FlightNode:
         self.inner_period_s = 1.0 / params.cascade.inner_rate_hz
         self.stats = NodeStats()
         self.stop = threading.Event()
-        self.link = mav.Link(sysid, AUTOPILOT_COMPONENT)
+        # The controller needs only ODOMETRY; the IMU and the ground truth are checked
+        # and kept raw (unpacking them would cost ~50 us a sample on the critical path).
+        self.link = mav.Link(sysid, AUTOPILOT_COMPONENT, lazy_ids=frozenset({
+            mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
+            mav.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}))
         self._last_t = -1.0
         self._status_seq = 0
         self._pub = None
-        self.imu: mav.HilSensor | None = None
 
     def _connect(self) -> socket.socket | None:
         t0 = time.monotonic()
@@ -127,6 +132,7 @@ class FlightNode:
         conn.sendall(reply)
         self.stats.samples += 1
         self.stats.step_s_max = max(self.stats.step_s_max, dt)
+        self.stats.step_s_total += dt
         if st.nmpc_ran:
             self.stats.nmpc_runs += 1
         if dt > self.inner_period_s:
@@ -153,6 +159,7 @@ class FlightNode:
                 return "lost"
             if not data:
                 return "lost"
+            t_busy = time.perf_counter()
             for m in self.link.feed(data):
                 mid = m.get_msgId()
                 if mid == mav.mavlink.MAVLINK_MSG_ID_ODOMETRY:
@@ -160,11 +167,7 @@ class FlightNode:
                         self._on_odometry(m, conn)
                     except OSError:
                         return "lost"
-                elif mid == mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
-                    try:
-                        self.imu = mav.decode_hil_sensor(m)
-                    except mav.HilDecodeError:
-                        self.stats.bad_messages += 1
+            self.stats.busy_s += time.perf_counter() - t_busy
         return "stopped"
 
     def run(self) -> int:

@@ -55,6 +55,7 @@ class Hover:
     def __init__(self, p_W, yaw: float = 0.0) -> None:
         self.p_W = np.asarray(p_W, dtype=float).reshape(3)
         self.yaw = float(yaw)
+        self._windows: dict = {}  # window() cache: the reference does not change in time
 
     def __repr__(self) -> str:
         return f"Hover(p_W={self.p_W.tolist()}, yaw={self.yaw})"
@@ -173,11 +174,20 @@ def window(
     u_ref's body-rate part is the reference body rate itself (the steady input of
     the rate model eq. 12, omega_c = omega); its thrust part is the flat thrust.
     """
+    if isinstance(traj, Hover):  # time-invariant: computed once per (dt, N, m, g)
+        key = (dt, N, mass_kg, g)
+        hit = traj._windows.get(key)
+        if hit is not None:
+            return ReferenceWindow(t0=float(t0), dt=float(dt), x_ref=hit[0], u_ref=hit[1])
     t = t0 + dt * np.arange(N + 1)
     x, T = flat_states(traj, t, mass_kg, g)
     u = np.empty((N, 4))
     u[:, 0] = T[:N]
     u[:, 1:] = x[:N, 10:13]
+    if isinstance(traj, Hover):
+        x.setflags(write=False)
+        u.setflags(write=False)
+        traj._windows[key] = (x, u)
     return ReferenceWindow(t0=float(t0), dt=float(dt), x_ref=x, u_ref=u)
 
 

@@ -477,6 +477,9 @@ _MAP = mavlink.mavlink_map
 _MAX_PAYLOAD = {k: v.unpacker.size for k, v in _MAP.items()}
 
 
+_LAZY = object()  # marker: a valid frame kept raw (Link.lazy_ids)
+
+
 class Link:
     """MAVLink 2 encoder and robust stream decoder for one byte pipe.
 
@@ -489,7 +492,8 @@ class Link:
     ``bad_frames`` (rejected candidates), ``bytes_in``, ``bytes_out``.
     """
 
-    def __init__(self, src_system: int, src_component: int, pipe=None):
+    def __init__(self, src_system: int, src_component: int, pipe=None,
+                 lazy_ids: frozenset[int] = frozenset()):
         if not (0 <= src_system <= 255 and 0 <= src_component <= 255):
             raise ValueError(f"system/component ids must be 0..255, got {src_system}, "
                              f"{src_component}")
@@ -497,6 +501,10 @@ class Link:
         self.mav.robust_parsing = True
         self.pipe = pipe
         self._buf = bytearray()
+        # Message ids checked (CRC) but not unpacked: the newest frame of each is
+        # kept as bytes in ``raw`` and unpacked only on demand (``decode_raw``).
+        self.lazy_ids = frozenset(lazy_ids)
+        self.raw: dict[int, bytes] = {}
         self.frames_ok = 0
         self.bad_bytes = 0
         self.bad_frames = 0
@@ -570,7 +578,8 @@ class Link:
                 self.bad_bytes += 1
                 pos += 1
                 continue
-            out.append(msg)
+            if msg is not _LAZY:
+                out.append(msg)
             self.frames_ok += 1
             pos += flen
         del buf[:pos]
@@ -581,9 +590,34 @@ class Link:
         return len(self._buf)
 
     def _decode(self, buf: bytearray, pos: int, flen: int):
+        if self.lazy_ids and buf[pos] == _STX2:
+            msg_id = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
+            if msg_id in self.lazy_ids:
+                return self._check_lazy(buf, pos, flen, msg_id)
         try:
             return self.mav.decode(buf[pos:pos + flen])
         except Exception:  # noqa: BLE001 - any failure is a bad frame, counted by the caller
+            return None
+
+    def _check_lazy(self, buf: bytearray, pos: int, flen: int, msg_id: int):
+        """CRC-check a lazy frame; keep it raw. Returns a marker (not None) when valid."""
+        mlen = buf[pos + 1]
+        end = pos + _HDR2 + mlen
+        crc = mavlink.x25crc(buf[pos + 1:end])
+        crc.accumulate(bytes((_MAP[msg_id].crc_extra,)))
+        if crc.crc != (buf[end] | (buf[end + 1] << 8)):
+            return None
+        self.raw[msg_id] = bytes(buf[pos:pos + flen])
+        return _LAZY
+
+    def decode_raw(self, msg_id: int):
+        """Unpack the newest lazily kept frame of ``msg_id`` (None when there is none)."""
+        data = self.raw.get(msg_id)
+        if data is None:
+            return None
+        try:
+            return self.mav.decode(bytearray(data))
+        except Exception:  # noqa: BLE001
             return None
 
     def _valid_frame_after(self, buf: bytearray, start: int, n: int) -> bool:

@@ -228,14 +228,18 @@ class SimServer:
                     # Not answered before a disconnect: the same sample again (the
                     # measurement of t_k is drawn once, so reconnecting changes nothing).
                     _, t_usec, data = self._pending
+                    fresh = False
                 else:
                     t_usec, data = self._sample_bytes()
                     self._pending = (self.sim.k, t_usec, data)
-                    self._publish_truth()
+                    fresh = True
             try:
                 conn.sendall(data)
             except OSError:
                 return "flight stack disconnected"
+            if fresh:  # after the send: it overlaps with the flight stack's step
+                with self._lock:
+                    self._publish_truth()
             self.stats.samples += 1
             answered = False
             if self.lockstep:
