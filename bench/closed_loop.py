@@ -72,6 +72,7 @@ def run(
     sim = Simulation(af, sp, sc)
     params = params or load_params()
     ctrl = make_controller(controller, params, trajectory_for(sc))
+    ctrl.prepare(0.0)  # as the flight stack does before its first sample
 
     n_samples = round(sc.duration_s * sp.physics.sample_rate_hz)
     e_p, e_v, solve, inner = [], [], [], []

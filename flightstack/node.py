@@ -70,6 +70,7 @@ class FlightNode:
     ):
         self.params = params
         self.controller = make_controller(controller, params, trajectory)
+        self.controller.prepare(0.0)
         self.sysid = sysid
         self.sim_addr = sim_addr
         self.zenoh_config = zenoh_config
@@ -121,6 +122,7 @@ class FlightNode:
             log.info("simulator time went back (%.3f -> %.3f s): controller reset",
                      self._last_t, t)
             self.controller.reset()
+            self.controller.prepare(t)
             self.stats.resets += 1
         self._last_t = t
         meas = Measurement(t, od.p_W, od.q_WB, od.v_W, od.omega_B)

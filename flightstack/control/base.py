@@ -50,6 +50,10 @@ class Controller(Protocol):
 
     def reset(self) -> None: ...
 
+    def prepare(self, t0: float) -> None:
+        """Get ready to fly from time t0 (e.g. warm an optimiser); called after reset."""
+        ...
+
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]: ...
 
 

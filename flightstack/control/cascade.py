@@ -68,6 +68,14 @@ class NmpcOuterLoop:
         self._nmpc_status = 0
         self._nmpc_solve_s = float("nan")
 
+    def prepare(self, t0: float) -> None:
+        """Warm the NMPC before flight: solve once (cold, iterated) on the reference's
+        own state at t0, so the first real step is an ordinary warm-started RTI step
+        (a cold start takes ~3.5 ms, past the 2 ms inner period)."""
+        ref = window(self.trajectory, t0, self.nmpc.dt, self.nmpc.N, self.vehicle.mass_kg,
+                     self.vehicle.g_m_s2)
+        self.nmpc.step(ref.x_ref[0].copy(), ref)
+
     def _outer(self, meas: Measurement) -> bool:
         """Run the NMPC when it is due on the simulator clock; returns whether it ran."""
         k = round(meas.t / self.inner_dt)  # sample index

@@ -229,6 +229,9 @@ class Nmrac:
     def set_trajectory(self, trajectory) -> None:
         self.trajectory = trajectory
 
+    def prepare(self, t0: float) -> None:
+        """Nothing to warm: the NMRAC has no optimiser."""
+
     def reset(self) -> None:
         self.theta = self.theta_0.copy()
         self.m_hat = self.m

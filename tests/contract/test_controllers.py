@@ -32,6 +32,7 @@ def test_controller_meets_the_protocol(controller):
 
 def test_step_returns_bounded_commands_and_a_full_status(controller):
     controller.reset()
+    controller.prepare(0.0)
     u0, _ = controller.step(_meas(0.0, p=(0.0, 0.0, 2.0)))
     # At hover on the reference the collective thrust is near m g.
     assert u0.sum() == pytest.approx(V.mass_kg * V.g_m_s2, rel=0.1)
