@@ -16,6 +16,7 @@ and exits (exit code 3).
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import logging
 import select
@@ -185,6 +186,10 @@ class FlightNode:
                     return 0
                 log.error("no simulator at tcp:%s:%d", *self.sim_addr)
                 return EXIT_SIM_LOST
+            # Everything built so far (NMPC, parameters, modules) is permanent: keep
+            # it out of the cyclic collector so a full collection cannot stall a step.
+            gc.collect()
+            gc.freeze()
             with conn:
                 why = self._serve(conn)
             if why == "lost":

@@ -26,6 +26,7 @@ come back (it keeps its state; lockstep means no time passes meanwhile).
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -315,6 +316,8 @@ class SimServer:
                 session.close()
 
     def _accept_loop(self) -> int:
+        gc.collect()
+        gc.freeze()  # start-up objects are permanent: no full collection over them mid-run
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         srv.bind(("127.0.0.1", self.hil_port))
