@@ -15,7 +15,6 @@ Needs matplotlib (the ``bench`` extra: pip install -e '.[bench]').
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
@@ -26,6 +25,7 @@ import numpy as np
 from protocols.cli import Parser, fail, positive_float
 
 from .common import write_json
+from .tables import _controllers, _positive_int
 
 MASS_KG, HEIGHT_M = 0.5, 0.8
 DEFAULT_CONTROLLERS = ("dca", "l1", "nmrac")
@@ -44,29 +44,6 @@ def _run(task: tuple) -> dict:
     controller, scenario, seed, duration_s = task
     return run(controller, scenario, MASS_KG, HEIGHT_M, payload=True, seed=seed,
                duration_s=duration_s, trace=True)
-
-
-def _controllers(text: str) -> tuple[str, ...]:
-    from flightstack.control.registry import CONTROLLERS
-
-    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
-    if not names:
-        raise argparse.ArgumentTypeError("no controller given")
-    bad = [n for n in names if n not in CONTROLLERS]
-    if bad:
-        raise argparse.ArgumentTypeError(
-            f"unknown controller {bad[0]!r}; choose from {', '.join(CONTROLLERS)}")
-    return names
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be 1 or more: {text!r}")
-    return v
 
 
 def _label(r: dict, key: str) -> str:

@@ -6,7 +6,7 @@ import dataclasses
 import json
 import sys
 
-from protocols.cli import Parser, fail, finite_float, positive_float
+from protocols.cli import Parser, fail, finite_float, positive_float, run_until_signalled
 from protocols.schema import ConfigError
 
 from .params import load_params
@@ -46,7 +46,6 @@ def _sim_addr(text: str) -> tuple[str, int]:
 
 def _start(args) -> int:
     import logging
-    import signal
 
     import numpy as np
 
@@ -80,19 +79,7 @@ def _start(args) -> int:
     sim_addr = args.sim or ("127.0.0.1", 4560 + args.instance)
     node = FlightNode(params, args.controller, traj, sysid=1 + args.instance, sim_addr=sim_addr,
                       zenoh_config=zcfg, armed=args.scenario is not None)
-
-    def _stop(signum, frame):
-        node.stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
-    rc = node.run()
-    summary = node.summary_json()
-    if args.stats_json:
-        with open(args.stats_json, "w") as fh:
-            fh.write(summary + "\n")
-    print(summary, flush=True)
-    return rc
+    return run_until_signalled(node, args.stats_json)
 
 
 def main(argv: list[str] | None = None) -> int:

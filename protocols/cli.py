@@ -52,3 +52,22 @@ def point2(text: str) -> tuple[float, float]:
     if len(parts) != 2:
         raise argparse.ArgumentTypeError(f"expected X,Y, got {text!r}")
     return finite_float(parts[0]), finite_float(parts[1])
+
+
+def run_until_signalled(process, stats_json: str | None) -> int:
+    """Run ``process.run()`` with SIGINT/SIGTERM setting ``process.stop``; then print
+    its one-line JSON summary (``process.summary_json()``), also to ``stats_json``."""
+    import signal
+
+    def _stop(signum, frame):
+        process.stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    rc = process.run()
+    summary = process.summary_json()
+    if stats_json:
+        with open(stats_json, "w") as fh:
+            fh.write(summary + "\n")
+    print(summary, flush=True)
+    return rc

@@ -7,7 +7,14 @@ import sys
 
 import numpy as np
 
-from protocols.cli import Parser, fail, nonnegative_float, point2, positive_float
+from protocols.cli import (
+    Parser,
+    fail,
+    nonnegative_float,
+    point2,
+    positive_float,
+    run_until_signalled,
+)
 from protocols.schema import ConfigError
 
 from .airframe import load_airframe
@@ -75,7 +82,6 @@ def _speed(text: str) -> float:
 def _start(args) -> int:
     import dataclasses
     import logging
-    import signal
 
     from protocols import zenoh_link as zl
 
@@ -121,22 +127,10 @@ def _start(args) -> int:
                        hil_port=args.hil_port or HIL_PORT_BASE + args.instance,
                        lockstep=not args.no_lockstep, speed=args.speed, duration_s=duration,
                        zenoh_config=zcfg)
-
-    def _stop(signum, frame):
-        server.stop.set()
-
-    signal.signal(signal.SIGINT, _stop)
-    signal.signal(signal.SIGTERM, _stop)
     try:
-        rc = server.run()
+        return run_until_signalled(server, args.stats_json)
     except OSError as exc:
         fail("sitl start", str(exc))
-    summary = server.summary_json()
-    if args.stats_json:
-        with open(args.stats_json, "w") as fh:
-            fh.write(summary + "\n")
-    print(summary, flush=True)
-    return rc
 
 
 def main(argv: list[str] | None = None) -> int:
