@@ -2,11 +2,13 @@
 
 python -m bench.tune_dca [--seed N] [--jobs J] --json PATH
 
-A grid over L_omega, Gamma_t, Gamma_tau (the two gravity-torque rates of
-Gamma_omega) and L_t, each point flown on the static 0.5 kg / 0.8 m cell
-(MAE_v), the dynamic 0.5 kg / 0.8 m cell (MAE_p) and the static 0.2 kg /
-0.2 m cell (MAE_v). The baselines were tuned the same way (their TOML
-comments give their sweeps).
+A grid over L_omega, Gamma_t, L_t and Gamma_tau (the two gravity-torque
+rates of Gamma_omega); every point flies the paper's whole grid (static
+MAE_v and dynamic MAE_p for m_P in {0.2, 0.5} kg, h_P in {0.2, 0.5, 0.8} m)
+and is scored by the sum of its 0.5 kg cells (the paper's headline) and of
+all twelve cells, each divided by the same cell flown with the prototype
+gains (so both scenarios weigh alike). The baselines were tuned the same way
+(their TOML comments give their sweeps).
 """
 
 from __future__ import annotations
@@ -22,15 +24,17 @@ from protocols.cli import Parser
 from .closed_loop import run
 from .common import print_table, write_json
 
+PROTOTYPE = (30.0, 1.0, 10.0, 5.0)  # control-pitfalls.md
 GRID = {
-    "L_omega": (30.0, 60.0, 100.0, 150.0),
-    "Gamma_t": (0.25, 0.5, 1.0),
-    "Gamma_tau": (3.0, 5.0),
+    "L_omega": (30.0, 60.0),
+    "Gamma_t": (0.5, 1.0),
     "L_t": (10.0, 20.0),
+    "Gamma_tau": (3.0, 5.0),
 }
+CELLS = [(sc, m, h) for sc in ("static", "dynamic") for m in (0.2, 0.5) for h in (0.2, 0.5, 0.8)]
 
 
-def with_gains(P: FlightParams, L_omega, Gamma_t, Gamma_tau, L_t) -> FlightParams:
+def with_gains(P: FlightParams, L_omega, Gamma_t, L_t, Gamma_tau) -> FlightParams:
     G = list(P.rate_mrac.Gamma_omega)
     G[6] = G[7] = Gamma_tau
     return dataclasses.replace(
@@ -40,15 +44,11 @@ def with_gains(P: FlightParams, L_omega, Gamma_t, Gamma_tau, L_t) -> FlightParam
     )
 
 
-def evaluate(point: tuple, seed: int) -> dict:
-    p = with_gains(load_params(), *point)
-    s = run("dca", "static", 0.5, 0.8, seed=seed, params=p)
-    d = run("dca", "dynamic", 0.5, 0.8, seed=seed, params=p)
-    small = run("dca", "static", 0.2, 0.2, seed=seed, params=p)
-    return {**dict(zip(GRID, point, strict=True)),
-            "static_mae_v_cm_s": s["mae_v_cm_s"], "static_mae_p_cm": s["mae_p_cm"],
-            "dynamic_mae_p_cm": d["mae_p_cm"], "small_static_mae_v_cm_s": small["mae_v_cm_s"],
-            "k_t_final": s["k_t_final"], "failed": s["failed"] or d["failed"] or small["failed"]}
+def _cell(job: tuple) -> tuple:
+    point, (sc, m, h), seed = job
+    r = run("dca", sc, m, h, seed=seed, params=with_gains(load_params(), *point))
+    err = r["mae_v_cm_s"] if sc == "static" else r["mae_p_cm"]
+    return point, (sc, m, h), err, r["failed"]
 
 
 def main(argv=None) -> int:
@@ -59,17 +59,30 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.jobs < 1:
         ap.error("--jobs must be at least 1")
-    points = list(itertools.product(*GRID.values()))
+    points = list(dict.fromkeys([PROTOTYPE, *itertools.product(*GRID.values())]))
+    jobs = [(p, c, a.seed) for p in points for c in CELLS]
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as ex:
-        rows = list(ex.map(evaluate, points, [a.seed] * len(points)))
+        res = list(ex.map(_cell, jobs))
+    err = {(p, c): e for p, c, e, _ in res}
+    failed = {p for p, _, _, f in res if f}
+    base = {c: err[(PROTOTYPE, c)] for c in CELLS}
+    rows = []
+    for p in points:
+        rel = {c: err[(p, c)] / base[c] for c in CELLS}
+        rows.append({**dict(zip(GRID, p, strict=True)),
+                     "score_0p5kg": sum(v for c, v in rel.items() if c[1] == 0.5) / 6,
+                     "score_all": sum(rel.values()) / 12, "failed": p in failed,
+                     "cells": {f"{c[0]} {c[1]}/{c[2]}": err[(p, c)] for c in CELLS}})
+    rows.sort(key=lambda r: r["score_0p5kg"])
     print_table(
-        [(r["L_omega"], r["Gamma_t"], r["Gamma_tau"], r["L_t"], f"{r['static_mae_v_cm_s']:.2f}",
-          f"{r['dynamic_mae_p_cm']:.2f}", f"{r['small_static_mae_v_cm_s']:.2f}",
-          "FAILED" if r["failed"] else "") for r in rows],
-        ("L_omega", "Gamma_t", "Gamma_tau", "L_t", "static MAE_v", "circle MAE_p",
-         "0.2/0.2 MAE_v", ""),
+        [(r["L_omega"], r["Gamma_t"], r["L_t"], r["Gamma_tau"], f"{r['score_0p5kg']:.3f}",
+          f"{r['score_all']:.3f}", f"{r['cells']['static 0.5/0.8']:.2f}",
+          f"{r['cells']['dynamic 0.5/0.8']:.2f}", "FAILED" if r["failed"] else "")
+         for r in rows],
+        ("L_omega", "Gamma_t", "L_t", "Gamma_tau", "0.5 kg score", "all score",
+         "static 0.5/0.8", "circle 0.5/0.8", ""),
     )
-    write_json(a.json, {"seed": a.seed, "grid": GRID, "rows": rows})
+    write_json(a.json, {"seed": a.seed, "prototype": PROTOTYPE, "grid": GRID, "rows": rows})
     return 0
 
 
