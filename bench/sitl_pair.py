@@ -58,15 +58,17 @@ def wait_for_line(path: Path, text: str, timeout_s: float,
 
 
 class Recorder:
-    """Collects truth and controller status from zenoh (peer, loopback, no multicast)."""
+    """Collects truth and controller status from zenoh (peer, loopback, no multicast).
+
+    The callbacks only keep the bytes (the machine has two cores, both busy with
+    the pair); messages are decoded when first read.
+    """
 
     def __init__(self, endpoint: str, sysid: int = 1):
         import zenoh
 
-        self.truth: list[msgs.TruthMsg] = []
-        self.status: list[msgs.ControlStatusMsg] = []
-        self.truth_seq = zl.SequenceCounter()
-        self.status_seq = zl.SequenceCounter()
+        self._raw: dict[str, list[bytes]] = {"truth": [], "status": []}
+        self._decoded: dict[str, list] = {}
         self._lock = threading.Lock()
         self.session = zenoh.open(zl.make_config(listen=None, connect=[endpoint]))
         self._subs = [
@@ -75,16 +77,45 @@ class Recorder:
         ]
 
     def _on_truth(self, sample) -> None:
-        m = msgs.decode(bytes(sample.payload.to_bytes()), msgs.TruthMsg)
+        data = sample.payload.to_bytes()
         with self._lock:
-            self.truth.append(m)
-            self.truth_seq.update(m.seq)
+            self._raw["truth"].append(data)
 
     def _on_status(self, sample) -> None:
-        m = msgs.decode(bytes(sample.payload.to_bytes()), msgs.ControlStatusMsg)
+        data = sample.payload.to_bytes()
         with self._lock:
-            self.status.append(m)
-            self.status_seq.update(m.seq)
+            self._raw["status"].append(data)
+
+    def _messages(self, stream: str, cls) -> list:
+        with self._lock:
+            raw = list(self._raw[stream])
+        done = self._decoded.setdefault(stream, [])
+        for data in raw[len(done):]:
+            done.append(msgs.decode(data, cls))
+        return done
+
+    @property
+    def truth(self) -> list[msgs.TruthMsg]:
+        return self._messages("truth", msgs.TruthMsg)
+
+    @property
+    def status(self) -> list[msgs.ControlStatusMsg]:
+        return self._messages("status", msgs.ControlStatusMsg)
+
+    @staticmethod
+    def _gaps(messages) -> int:
+        counter = zl.SequenceCounter()
+        for m in messages:
+            counter.update(m.seq)
+        return counter.gaps
+
+    @property
+    def truth_gaps(self) -> int:
+        return self._gaps(self.truth)
+
+    @property
+    def status_gaps(self) -> int:
+        return self._gaps(self.status)
 
     def close(self) -> None:
         for s in self._subs:
@@ -230,7 +261,7 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
             "deadline_misses": fs_stats.get("deadline_misses"),
             "step_s_max": fs_stats.get("step_s_max"),
             "truth_msgs": len(rec.truth), "status_msgs": len(rec.status),
-            "truth_gaps": rec.truth_seq.gaps, "status_gaps": rec.status_seq.gaps,
+            "truth_gaps": rec.truth_gaps, "status_gaps": rec.status_gaps,
             "sitl_rc": rc_s, "flightstack_rc": rc_f,
         })
         if rc_s != 0:
