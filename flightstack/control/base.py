@@ -54,6 +54,11 @@ class Controller(Protocol):
         """Get ready to fly from time t0 (e.g. warm an optimiser); called after reset."""
         ...
 
+    def set_landed(self, landed: bool) -> None:
+        """On the ground: hold every adaptive state at its start value (as PX4 freezes
+        its integrators while landed), so nothing winds up before take-off."""
+        ...
+
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]: ...
 
 

@@ -142,13 +142,21 @@ class DcaCascade(NmpcOuterLoop):
         super().reset()
         self.thrust.reset()
         self.rate.reset()
+        self._landed = False
+
+    def set_landed(self, landed: bool) -> None:
+        self._landed = bool(landed)
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
         ran = self._outer(meas)
         dt = self.inner_dt
+        if self._landed:  # k_t = k_t_init, gamma = gamma_0, reference models on the state
+            self.thrust.reset()
+            self.rate.reset()
         th = self.thrust.step(self._T_d, z_B_W(meas.q_WB), meas.v_W, dt,
-                              freeze=not self.adapt_thrust)
-        rt = self.rate.step(self._omega_d, meas.omega_B, dt, freeze=not self.adapt_rate)
+                              freeze=self._landed or not self.adapt_thrust)
+        rt = self.rate.step(self._omega_d, meas.omega_B, dt,
+                            freeze=self._landed or not self.adapt_rate)
         al = self.alloc.allocate(th.T_a, rt.tau_a_B)
         return al.u, self._status(meas, al, ran, th.T_a, rt.tau_a_B, th.k_t, rt.gamma,
                                   th.e_v_W, rt.e_omega_B)

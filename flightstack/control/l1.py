@@ -221,6 +221,10 @@ class L1Nmpc(NmpcOuterLoop):
     def reset(self) -> None:
         super().reset()
         self.l1.reset()
+        self._landed = False
+
+    def set_landed(self, landed: bool) -> None:
+        self._landed = bool(landed)
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
         ran = self._outer(meas)
@@ -228,6 +232,8 @@ class L1Nmpc(NmpcOuterLoop):
         omega = np.asarray(meas.omega_B, dtype=float)
         tau_nom = nominal_rate_torque(self.J, self.K_omega, self._omega_d, omega)  # (L1-0)
         u_nom = np.array([self._T_d, *tau_nom])
+        if self._landed:  # no estimate of a "disturbance" that is only the ground
+            self.l1.reset()
         lo = self.l1.step(meas.v_W, omega, meas.q_WB, u_nom, dt)
         w = u_nom + lo.u_l1
         al = self.alloc.allocate(w[0], w[1:])

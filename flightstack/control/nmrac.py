@@ -224,6 +224,7 @@ class Nmrac:
         self.K_d_att = np.asarray(p.K_d_att, dtype=float)
         self._c_L = -np.expm1(-self.L_v * dt)
         self.trajectory = trajectory
+        self._landed = False
         self.reset()
 
     def set_trajectory(self, trajectory) -> None:
@@ -231,6 +232,9 @@ class Nmrac:
 
     def prepare(self, t0: float) -> None:
         """Nothing to warm: the NMRAC has no optimiser."""
+
+    def set_landed(self, landed: bool) -> None:
+        self._landed = bool(landed)  # adaptation and reference models held at their start
 
     def reset(self) -> None:
         self.theta = self.theta_0.copy()
@@ -290,6 +294,8 @@ class Nmrac:
 
     # -- the loop ---------------------------------------------------------
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
+        if self._landed:
+            self.reset()
         p = np.asarray(meas.p_W, dtype=float)
         v = np.asarray(meas.v_W, dtype=float)
         q = np.asarray(meas.q_WB, dtype=float)

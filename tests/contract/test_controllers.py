@@ -59,6 +59,19 @@ def test_nan_measurements_never_raise_and_give_finite_commands(controller):
     assert np.isfinite(u).all()
 
 
+def test_landed_holds_adaptation_at_its_start(controller):
+    controller.reset()
+    controller.prepare(0.0)
+    controller.set_landed(True)
+    for k in range(50):  # on the ground, a hover reference 2 m up: large errors
+        u, st = controller.step(_meas(k * 0.002, p=(0, 0, 0.0)))
+    if not np.isnan(st.k_t):
+        assert st.k_t == pytest.approx(PARAMS.thrust_mrac.k_t_init)
+    controller.set_landed(False)
+    u, st = controller.step(_meas(0.1, p=(0, 0, 0.0)))
+    assert np.isfinite(u).all()
+
+
 def test_trajectory_can_be_changed(controller):
     controller.reset()
     controller.set_trajectory(Circle(np.array([0.0, 0.0, 2.0]), 2.0, 1.5))
