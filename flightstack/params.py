@@ -209,6 +209,59 @@ class NmracParams:
 
 
 @dataclass(frozen=True)
+class CommanderParams:
+    """Flight modes and arming (flightstack/commander.py): PX4 parameters, PX4 meanings.
+
+    Field names are the PX4 names lower-cased (the MAVLink parameter protocol
+    upper-cases them); bounds are PX4's where it gives them.
+    """
+
+    mis_takeoff_alt: float = param(
+        unit="m", min=0.0, max=80.0, doc="take-off altitude above home (NAV_TAKEOFF default)"
+    )
+    mpc_xy_cruise: float = param(
+        unit="m/s", min=3.0, max=20.0, doc="default horizontal speed in autonomous modes"
+    )
+    mpc_xy_vel_max: float = param(
+        unit="m/s", min=0.0, max=20.0, doc="maximum horizontal speed (DO_CHANGE_SPEED bound)"
+    )
+    mpc_z_vel_max_up: float = param(unit="m/s", min=0.5, max=8.0, doc="maximum ascent speed")
+    mpc_z_vel_max_dn: float = param(unit="m/s", min=0.5, max=4.0, doc="maximum descent speed")
+    mpc_tko_speed: float = param(unit="m/s", min=1.0, max=5.0, doc="take-off climb speed")
+    mpc_land_speed: float = param(unit="m/s", min=0.6, max=4.0, doc="landing descent speed")
+    mpc_acc_hor: float = param(
+        unit="m/s^2", min=2.0, max=15.0, doc="horizontal acceleration in autonomous modes"
+    )
+    mpc_acc_up_max: float = param(unit="m/s^2", min=2.0, max=15.0, doc="upward acceleration")
+    mpc_acc_down_max: float = param(
+        unit="m/s^2", min=2.0, max=15.0, doc="downward acceleration"
+    )
+    rtl_return_alt: float = param(
+        unit="m", min=0.0, max=150.0, doc="return altitude above home (climb to it if lower)"
+    )
+    com_of_loss_t: float = param(
+        unit="s", min=0.0, max=60.0, doc="offboard setpoint timeout: no setpoint for this long "
+        "refuses OFFBOARD / leaves it to position hold"
+    )
+    com_dl_loss_t: int = param(
+        unit="s", min=5, max=300, doc="ground-station link loss after this long without a "
+        "GCS heartbeat"
+    )
+    lndmc_trig_time: float = param(
+        unit="s", min=0.1, max=10.0, doc="landed conditions held this long -> landed"
+    )
+    mc_orbit_rad_max: float = param(unit="m", min=1.0, max=10000.0, doc="maximum orbit radius")
+
+    def validate(self) -> None:
+        if self.mpc_xy_cruise > self.mpc_xy_vel_max:
+            raise ConfigError("commander.mpc_xy_cruise: must not exceed mpc_xy_vel_max")
+        if self.mpc_tko_speed > self.mpc_z_vel_max_up:
+            raise ConfigError("commander.mpc_tko_speed: must not exceed mpc_z_vel_max_up")
+        if self.mpc_land_speed > self.mpc_z_vel_max_dn:
+            raise ConfigError("commander.mpc_land_speed: must not exceed mpc_z_vel_max_dn")
+
+
+@dataclass(frozen=True)
 class FlightParams:
     vehicle: VehicleParams
     nmpc: NmpcParams
@@ -218,6 +271,7 @@ class FlightParams:
     cascade: CascadeParams
     l1: L1Params
     nmrac: NmracParams
+    commander: CommanderParams
 
 
 def load_params(path: str | Path | None = None) -> FlightParams:

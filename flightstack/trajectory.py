@@ -205,3 +205,332 @@ def reference_thrust(traj: Trajectory, mass_kg: float, g: float, t: float = 0.0)
     """The flat collective thrust T = m ||a - g_W|| at t, N (e.g. to initialise rotor thrusts)."""
     _, T = flat_states(traj, np.array([t]), mass_kg, g)
     return float(T[0])
+
+
+# --- Segments for the commander (flight modes): every one jerk-continuous ------------
+#
+# Each segment is defined for every t and vectorised like Hover/Circle. Moves go
+# rest to rest with p', p'', p''' all zero at both ends, so pieces joined at rest
+# (Sequence) stay continuous up to jerk. The rest-to-rest polynomial is the
+# septic 35 tau^4 - 84 tau^5 + 70 tau^6 - 20 tau^7: the quintic 10 tau^3 - 15 tau^4
+# + 6 tau^5 (the classic minimum-jerk move) has zero velocity and acceleration at
+# its ends but a jerk of 60 D / T^3 there, a jump in the body-rate reference.
+
+
+def _septic(tau):
+    """Rest-to-rest unit profile s(tau) and d^k s / d tau^k (k = 1..3), tau clipped to [0, 1]."""
+    u = np.clip(tau, 0.0, 1.0)
+    w = 1.0 - u
+    s = u**4 * (35.0 - 84.0 * u + 70.0 * u**2 - 20.0 * u**3)
+    s1 = 140.0 * u**3 * w**3
+    s2 = 420.0 * u**2 * w**2 * (1.0 - 2.0 * u)
+    s3 = 840.0 * u * w * (1.0 - 5.0 * u + 5.0 * u**2)
+    return s, s1, s2, s3
+
+
+def _ramp(tau):
+    """Smooth speed ramp h(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 (0 -> 1) with its integral H
+    and h', h'' (all per unit tau); h' and h'' vanish at both ends. tau clipped to [0, 1]."""
+    u = np.clip(tau, 0.0, 1.0)
+    H = u**4 * (2.5 - 3.0 * u + u**2)
+    h = u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    h1 = 30.0 * u**2 * (1.0 - u) ** 2
+    h2 = 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+    return H, h, h1, h2
+
+
+def _const_heading(yaw, t):
+    return np.full(np.shape(t), yaw)[()], np.zeros(np.shape(t))[()]
+
+
+def _along(p0, u, s, s1, s2, s3):
+    """Position and derivatives p0 + u s(t) for a scalar path coordinate s along unit u."""
+    s, s1, s2, s3 = (np.asarray(x)[..., None] for x in (s, s1, s2, s3))
+    return p0 + u * s, u * s1, u * s2, u * s3
+
+
+class MinJerk:
+    """Rest-to-rest move p0_W -> p1_W (m) over [t0, t0 + duration] (s): holds p0 before, p1 after.
+
+    The septic profile (see above): peak speed 2.1875 D / T, peak acceleration
+    7.51 D / T^2, peak jerk 52.5 D / T^3 for a distance D and duration T.
+    """
+
+    def __init__(self, p0_W, p1_W, t0: float, duration: float, yaw: float = 0.0) -> None:
+        if not duration > 0.0:
+            raise ValueError("MinJerk: duration must be positive")
+        self.p0_W = np.asarray(p0_W, dtype=float).reshape(3)
+        self.p1_W = np.asarray(p1_W, dtype=float).reshape(3)
+        self.t0, self.duration, self.yaw = float(t0), float(duration), float(yaw)
+        self.t_end = self.t0 + self.duration
+
+    def __repr__(self) -> str:
+        return (f"MinJerk(p0_W={self.p0_W.tolist()}, p1_W={self.p1_W.tolist()}, t0={self.t0}, "
+                f"duration={self.duration}, yaw={self.yaw})")
+
+    def state(self, t):
+        T = self.duration
+        s, s1, s2, s3 = _septic((np.asarray(t, dtype=float) - self.t0) / T)
+        return _along(self.p0_W, self.p1_W - self.p0_W, s, s1 / T, s2 / T**2, s3 / T**3)
+
+    def heading(self, t):
+        return _const_heading(self.yaw, t)
+
+
+MOVE_MIN_DISTANCE_M = 1e-6  # shorter moves are no move: the segment holds its start
+
+
+def trapezoid_profile(distance: float, speed: float, accel: float) -> tuple[float, float, float]:
+    """(V, T_ramp, T_total) of a smooth trapezoidal speed profile over `distance` (m).
+
+    Speed ramps 0 -> V over T_ramp with the quintic smoothstep (peak acceleration
+    1.875 V / T_ramp = accel), cruises at V, ramps down symmetrically. V = speed
+    unless the distance is too short to reach it (then V = sqrt(accel D / 1.875));
+    (0, 0, 0) below MOVE_MIN_DISTANCE_M.
+    """
+    if not (speed > 0.0 and accel > 0.0 and distance >= 0.0):
+        raise ValueError("trapezoid_profile: speed and accel must be positive, distance >= 0")
+    if distance < MOVE_MIN_DISTANCE_M:  # nothing to move (and no 1e-16 m moves at 1e8 m/s^3)
+        return 0.0, 0.0, 0.0
+    V = min(speed, np.sqrt(accel * distance / 1.875))
+    T_r = 1.875 * V / accel
+    return float(V), float(T_r), float(2.0 * T_r + (distance - V * T_r) / V)
+
+
+class Move:
+    """Straight rest-to-rest move p0_W -> p1_W starting at t0 at up to `speed` (m/s).
+
+    Smooth trapezoid (trapezoid_profile): acceleration at most `accel` (m/s^2), jerk
+    continuous (zero at the ends of every ramp). Holds p0 before t0, p1 after t_end.
+    """
+
+    def __init__(self, p0_W, p1_W, t0: float, speed: float, accel: float,
+                 yaw: float = 0.0) -> None:
+        self.p0_W = np.asarray(p0_W, dtype=float).reshape(3)
+        self.p1_W = np.asarray(p1_W, dtype=float).reshape(3)
+        d = self.p1_W - self.p0_W
+        self.distance = float(np.linalg.norm(d))
+        self.u = d / self.distance if self.distance >= MOVE_MIN_DISTANCE_M else np.zeros(3)
+        self.V, self.T_ramp, T = trapezoid_profile(self.distance, speed, accel)
+        self.t0, self.yaw = float(t0), float(yaw)
+        self.t_end = self.t0 + T
+
+    def __repr__(self) -> str:
+        return (f"Move(p0_W={self.p0_W.tolist()}, p1_W={self.p1_W.tolist()}, t0={self.t0}, "
+                f"V={self.V:.3f}, t_end={self.t_end:.3f}, yaw={self.yaw})")
+
+    def state(self, t):
+        t = np.asarray(t, dtype=float)
+        if self.V == 0.0:
+            z = np.zeros(t.shape)
+            return _along(self.p0_W, self.u, z, z, z, z)
+        V, Tr, D = self.V, self.T_ramp, self.distance
+        H, h, h1, h2 = _ramp((t - self.t0) / Tr)  # up-ramp (saturates at 1)
+        Hd, hd, h1d, h2d = _ramp((self.t_end - t) / Tr)  # down-ramp, time reversed
+        t_c = np.clip(t - self.t0 - Tr, 0.0, self.t_end - self.t0 - 2.0 * Tr)  # cruise time
+        s = V * Tr * H + V * t_c + V * Tr * (0.5 - Hd)
+        s1 = V * (h + hd - 1.0)
+        s2 = V / Tr * (h1 - h1d)
+        s3 = V / Tr**2 * (h2 + h2d)
+        return _along(self.p0_W, self.u, np.minimum(s, D), s1, s2, s3)
+
+    def heading(self, t):
+        return _const_heading(self.yaw, t)
+
+
+class Takeoff(Move):
+    """Vertical climb of alt_m (m) from p_ground_W starting at t0, at up to speed_m_s."""
+
+    def __init__(self, p_ground_W, alt_m: float, t0: float, speed_m_s: float,
+                 accel: float = 3.0, yaw: float = 0.0) -> None:
+        p0 = np.asarray(p_ground_W, dtype=float).reshape(3)
+        super().__init__(p0, p0 + np.array([0.0, 0.0, float(alt_m)]), t0, speed_m_s, accel, yaw)
+
+
+class Land(Move):
+    """Vertical descent from p_W at up to speed_m_s towards ground_z - below_m (m).
+
+    The target lies below the ground so that the vehicle touches down at the
+    descent speed and keeps pressing on the ground; the commander detects the
+    landing (the reference itself never stops at the ground).
+    """
+
+    def __init__(self, p_W, t0: float, speed_m_s: float, ground_z: float = 0.0,
+                 accel: float = 3.0, yaw: float = 0.0, below_m: float = 0.2) -> None:
+        p0 = np.asarray(p_W, dtype=float).reshape(3)
+        p1 = np.array([p0[0], p0[1], float(ground_z) - float(below_m)])
+        super().__init__(p0, p1, t0, speed_m_s, accel, yaw)
+
+
+class Orbit:
+    """Approach the circle, then orbit it with a smooth speed ramp.
+
+    From p_now_W a Move (at approach_speed, accel) goes to the nearest point of the
+    horizontal circle (radius, m) about center_W at the centre's altitude, arriving
+    at rest at t_circle; the path angle then follows theta' = s'(t) / radius with
+    the speed s' ramped 0 -> speed (m/s) by the quintic smoothstep over
+    T_ramp = 1.875 speed / accel (tangential acceleration at most accel), so p, v,
+    a and j stay continuous at both joins. ccw: counter-clockwise seen from above.
+    Heading yaw held constant (MAV_ORBIT_YAW_BEHAVIOUR_HOLD_INITIAL_HEADING).
+    """
+
+    def __init__(self, center_W, radius: float, speed: float, t0: float, p_now_W,
+                 yaw: float = 0.0, ccw: bool = True, approach_speed: float = 1.0,
+                 accel: float = 3.0) -> None:
+        if not (radius > 0.0 and speed > 0.0 and accel > 0.0):
+            raise ValueError("Orbit: radius, speed and accel must be positive")
+        self.center_W = np.asarray(center_W, dtype=float).reshape(3)
+        self.radius, self.speed, self.yaw = float(radius), float(speed), float(yaw)
+        self.sign = 1.0 if ccw else -1.0
+        p_now = np.asarray(p_now_W, dtype=float).reshape(3)
+        d = p_now[:2] - self.center_W[:2]
+        self.theta0 = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-9 else 0.0
+        entry = self.center_W + self.radius * np.array(
+            [np.cos(self.theta0), np.sin(self.theta0), 0.0])
+        self.approach = Move(p_now, entry, t0, approach_speed, accel, yaw)
+        self.t_circle = self.approach.t_end
+        self.T_ramp = 1.875 * self.speed / float(accel)
+        self.t_end = self.t_circle + self.T_ramp  # steady orbit from here
+
+    def __repr__(self) -> str:
+        return (f"Orbit(center_W={self.center_W.tolist()}, radius={self.radius}, "
+                f"speed={self.speed}, ccw={self.sign > 0}, t_circle={self.t_circle:.3f}, "
+                f"yaw={self.yaw})")
+
+    def state(self, t):
+        t = np.asarray(t, dtype=float)
+        V, Tr, r = self.speed, self.T_ramp, self.radius
+        H, h, h1, h2 = _ramp((t - self.t_circle) / Tr)
+        after = np.maximum(t - self.t_circle - Tr, 0.0)
+        s = V * Tr * H + V * after  # arc length along the circle
+        k = self.sign / r
+        th, w, w1, w2 = self.theta0 + k * s, k * V * h, k * V / Tr * h1, k * V / Tr**2 * h2
+        c, sn = np.cos(th)[..., None], np.sin(th)[..., None]
+        e_r = np.concatenate([c, sn, np.zeros_like(c)], axis=-1)
+        e_t = np.concatenate([-sn, c, np.zeros_like(c)], axis=-1)
+        w, w1, w2 = (np.asarray(x)[..., None] for x in (w, w1, w2))
+        p = self.center_W + r * e_r
+        v = r * w * e_t
+        a = r * w1 * e_t - r * w**2 * e_r
+        j = r * (w2 - w**3) * e_t - 3.0 * r * w * w1 * e_r
+        on = (t >= self.t_circle)[..., None]
+        if np.all(on):
+            return p, v, a, j
+        pa, va, aa, ja = self.approach.state(t)
+        return (np.where(on, p, pa), np.where(on, v, va), np.where(on, a, aa),
+                np.where(on, j, ja))
+
+    def heading(self, t):
+        return _const_heading(self.yaw, t)
+
+
+# Septic Hermite: coefficients c4..c7 from the end conditions (value, 1st..3rd
+# derivative at tau = 1) once c0..c3 are fixed by the start conditions.
+# _DERIV[m, k] = d^m tau^k / d tau^m at tau = 1.
+_DERIV = np.array([[1.0] * 8, list(range(8)), [k * (k - 1) for k in range(8)],
+                   [k * (k - 1) * (k - 2) for k in range(8)]])
+_HERMITE_A_INV = np.linalg.inv(_DERIV[:, 4:])
+
+
+class Transition:
+    """From a moving state to a target moving at constant velocity, jerk-continuously.
+
+    A septic polynomial over [t0, t0 + duration] matches (p, v, a, j) = (p0, v0, a0, j0)
+    at t0 and (p1, v1, 0, 0) at t_end; after t_end the reference goes on at v1
+    (p1 + v1 (t - t_end); v1 = 0 holds p1). Before t0: the start state's Taylor cubic.
+    Heading goes yaw0 -> yaw1 (the short way) with the septic rest-to-rest profile.
+    """
+
+    def __init__(self, t0: float, duration: float, p0, v0, a0, j0, p1, v1=None,
+                 yaw0: float = 0.0, yaw1: float | None = None) -> None:
+        if not duration > 0.0:
+            raise ValueError("Transition: duration must be positive")
+        T = float(duration)
+        self.t0, self.duration, self.t_end = float(t0), T, float(t0) + T
+        start = [np.asarray(x, dtype=float).reshape(3) for x in (p0, v0, a0, j0)]
+        self._start = start
+        self.p0_W, self.v0_W = start[0], start[1]
+        self.p1_W = np.asarray(p1, dtype=float).reshape(3)
+        self.v1_W = np.zeros(3) if v1 is None else np.asarray(v1, dtype=float).reshape(3)
+        c = np.zeros((8, 3))
+        c[0], c[1], c[2], c[3] = start[0], start[1] * T, start[2] * T**2 / 2, start[3] * T**3 / 6
+        end = np.stack([self.p1_W, self.v1_W * T, np.zeros(3), np.zeros(3)])
+        c[4:] = _HERMITE_A_INV @ (end - _DERIV[:, :4] @ c[:4])
+        self._dc = [c]  # coefficients of p and of its 1st..3rd tau-derivatives
+        for _ in range(3):
+            prev = self._dc[-1]
+            self._dc.append(np.vstack([prev[1:] * np.arange(1, 8)[:, None], np.zeros((1, 3))]))
+        self.yaw0 = float(yaw0)
+        dpsi = 0.0 if yaw1 is None else float(yaw1) - self.yaw0
+        self.dyaw = float((dpsi + np.pi) % (2.0 * np.pi) - np.pi)
+
+    def __repr__(self) -> str:
+        return (f"Transition(t0={self.t0}, duration={self.duration}, p1_W={self.p1_W.tolist()}, "
+                f"v1_W={self.v1_W.tolist()}, yaw={self.yaw0}+{self.dyaw})")
+
+    def state(self, t):
+        t = np.asarray(t, dtype=float)
+        T = self.duration
+        U = np.clip((t - self.t0) / T, 0.0, 1.0)[..., None] ** np.arange(8)  # (..., 8)
+        p, v, a, j = (U @ c / T**m for m, c in enumerate(self._dc))
+        # outside [t0, t_end]: the start state's cubic Taylor series before (C^3 at t0),
+        # constant velocity v1 after
+        before, after = (t < self.t0)[..., None], (t > self.t_end)[..., None]
+        d0, d1 = (t - self.t0)[..., None], (t - self.t_end)[..., None]
+        p0, v0, a0, j0 = self._start
+        p = np.where(before, p0 + v0 * d0 + a0 * d0**2 / 2 + j0 * d0**3 / 6,
+                     np.where(after, self.p1_W + self.v1_W * d1, p))
+        v = np.where(before, v0 + a0 * d0 + j0 * d0**2 / 2, np.where(after, self.v1_W, v))
+        a = np.where(before, a0 + j0 * d0, np.where(after, 0.0, a))
+        j = np.where(before, j0, np.where(after, 0.0, j))
+        return p, v, a, j
+
+    def heading(self, t):
+        s, s1, _, _ = _septic((np.asarray(t, dtype=float) - self.t0) / self.duration)
+        return (self.yaw0 + self.dyaw * s)[()], (self.dyaw * s1 / self.duration)[()]
+
+
+class Sequence:
+    """Pieces one after another: pieces = [(t_start, trajectory), ...], t_start increasing.
+
+    Piece i is used for t_start_i <= t < t_start_{i+1} (the first also before its
+    start, the last for ever). Continuity at the joins is the pieces' business:
+    join them where both are at rest at the same point (Move, MinJerk, Transition
+    to v1 = 0 all are from their t_end on).
+    """
+
+    def __init__(self, pieces) -> None:
+        self.pieces = [(float(ts), tr) for ts, tr in pieces]
+        if not self.pieces:
+            raise ValueError("Sequence: no pieces")
+        self.starts = np.array([ts for ts, _ in self.pieces])
+        if np.any(np.diff(self.starts) < 0):
+            raise ValueError("Sequence: start times must increase")
+        self.t_end = getattr(self.pieces[-1][1], "t_end", self.starts[-1])
+
+    def __repr__(self) -> str:
+        return "Sequence([" + ", ".join(f"({ts:.3f}, {tr!r})" for ts, tr in self.pieces) + "])"
+
+    def index(self, t):
+        return np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.pieces) - 1)
+
+    def _eval(self, t, method: str):
+        t = np.asarray(t, dtype=float)
+        idx = self.index(t)
+        if t.ndim == 0:
+            return getattr(self.pieces[int(idx)][1], method)(t)
+        outs = None
+        for i in np.unique(idx):
+            m = idx == i
+            part = getattr(self.pieces[int(i)][1], method)(t[m])
+            if outs is None:
+                outs = [np.empty(t.shape + np.shape(x)[1:]) for x in part]
+            for o, x in zip(outs, part, strict=True):
+                o[m] = x
+        return tuple(outs)
+
+    def state(self, t):
+        return self._eval(t, "state")
+
+    def heading(self, t):
+        return self._eval(t, "heading")

@@ -56,8 +56,10 @@ class NmpcOuterLoop:
         self.trajectory = trajectory
 
     def set_trajectory(self, trajectory) -> None:
+        # The warm start is kept: node 0 is the measured state anyway, and the
+        # commander joins new references smoothly to the old ones (a cold start
+        # would take ~3.5 ms, past the 2 ms inner period).
         self.trajectory = trajectory
-        self.nmpc.reset()
 
     def reset(self) -> None:
         self.nmpc.reset()

@@ -1,0 +1,800 @@
+"""PX4-style flight modes and arming: requests in, a trajectory for the controller out.
+
+Pure and clock-free: time is only what :meth:`Commander.update` is given (the
+simulator's sample time); no I/O. Requests (:meth:`arm`, :meth:`takeoff`,
+:meth:`set_mode`, ...) come from the ground-station thread and are answered at
+once with a :class:`CommandResult` (MAV_RESULT and a reason); :meth:`update`
+runs in the control thread once per control sample. One lock guards all state.
+
+Modes, PX4 numbering (custom_mode = main << 16 | sub << 24):
+
+* POSCTL (3.0): position hold at the current point (no stick input here).
+* POSCTL.ORBIT (3.1, PX4's nav state for MAV_CMD_DO_ORBIT): approach the
+  nearest point of the circle, then orbit it (trajectory.Orbit).
+* AUTO.TAKEOFF (4.2): vertical climb to home + altitude, then AUTO.LOITER.
+* AUTO.LOITER (4.3): hold; DO_REPOSITION moves the hold point (PX4 does the same).
+* AUTO.RTL (4.5): climb to RTL_RETURN_ALT above home if lower, fly above home,
+  land, disarm.
+* AUTO.LAND (4.6): descend at MPC_LAND_SPEED; landed -> disarm.
+* OFFBOARD (6.0): follow a position / velocity setpoint stream
+  (:meth:`offboard_setpoint`); refused without a stream, left for position hold
+  when no setpoint came for COM_OF_LOSS_T (PX4's COM_OBL_RC_ACT 0).
+* AUTO.MISSION (4.4): refused: without a mission (DENIED), and with one
+  (UNSUPPORTED: mission execution is not implemented yet; :meth:`set_mission`
+  only stores the items).
+
+Every new trajectory starts at the measured position and velocity, with the
+acceleration and jerk of the reference it replaces (trajectory.Transition
+brakes to rest), so the reference is continuous up to jerk from the state the
+vehicle is in; the next segment starts from that rest point.
+
+Landed detection: z at most 5 cm above home z (flat ground at home) and
+|v| < 0.1 m/s for LNDMC_TRIG_TIME. Home is fixed at construction (or
+:meth:`set_home`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightstack.params import CommanderParams, VehicleParams
+from flightstack.trajectory import (
+    Hover,
+    Land,
+    Move,
+    Orbit,
+    Sequence,
+    Takeoff,
+    Transition,
+)
+
+# MAV_RESULT
+MAV_RESULT_ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = (
+    0, 1, 2, 3, 4, 5)
+MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED = TEMPORARILY_REJECTED, DENIED
+MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED, MAV_RESULT_IN_PROGRESS = UNSUPPORTED, FAILED, IN_PROGRESS
+
+# PX4 custom main modes and sub-modes
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
+    1, 2, 3, 4, 5, 6, 7)
+SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_MISSION, SUB_AUTO_RTL, SUB_AUTO_LAND = (
+    1, 2, 3, 4, 5, 6)
+SUB_POSCTL_POSCTL, SUB_POSCTL_ORBIT = 0, 1
+
+# MAV_LANDED_STATE
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
+# MAV_STATE (HEARTBEAT.system_status)
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+# MAV_MODE_FLAG (HEARTBEAT.base_mode)
+MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_AUTO_ENABLED, MODE_FLAG_GUIDED_ENABLED = 1, 4, 8
+MODE_FLAG_STABILIZE_ENABLED, MODE_FLAG_MANUAL_INPUT_ENABLED, MODE_FLAG_SAFETY_ARMED = 16, 64, 128
+# MAV_SEVERITY (STATUSTEXT)
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
+
+LAND_Z_TOL_M = 0.05  # landed: at most this far above home z ...
+LAND_V_TOL_M_S = 0.1  # ... and slower than this, for LNDMC_TRIG_TIME
+ARM_Z_TOL_M = 0.1  # pre-arm "landed" check (without force)
+IN_AIR_Z_M = 0.3  # above home + this: in the air whatever the mode (e.g. OFFBOARD take-off)
+TAKEOFF_DONE_M = 0.1  # take-off complete within this of the target ...
+TAKEOFF_DONE_V_M_S = 0.2  # ... and slower than this
+ORBIT_RADIUS_MIN_M = 1.0  # PX4 FlightTaskOrbit's fixed minimum radius
+ORBIT_DEFAULT_SPEED_M_S = 1.0  # PX4 FlightTaskOrbit's default speed
+BRAKE_T_MIN_S = 0.5  # shortest brake-to-rest transition
+OFFBOARD_T_MIN_S = 0.5  # shortest transition to a new offboard setpoint
+TEXTS_MAX = 64
+
+MODE_NAMES = {
+    (MAIN_POSCTL, SUB_POSCTL_POSCTL): "POSCTL", (MAIN_POSCTL, SUB_POSCTL_ORBIT): "ORBIT",
+    (MAIN_AUTO, SUB_AUTO_TAKEOFF): "AUTO.TAKEOFF", (MAIN_AUTO, SUB_AUTO_LOITER): "AUTO.LOITER",
+    (MAIN_AUTO, SUB_AUTO_MISSION): "AUTO.MISSION", (MAIN_AUTO, SUB_AUTO_RTL): "AUTO.RTL",
+    (MAIN_AUTO, SUB_AUTO_LAND): "AUTO.LAND", (MAIN_OFFBOARD, 0): "OFFBOARD",
+}
+_UNSUPPORTED_MAIN = {MAIN_MANUAL: "MANUAL", MAIN_ALTCTL: "ALTCTL", MAIN_ACRO: "ACRO",
+                     MAIN_STABILIZED: "STABILIZED"}
+
+
+def custom_mode(main: int, sub: int) -> int:
+    """PX4's HEARTBEAT custom_mode: main << 16 | sub << 24."""
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def base_mode_flags(main: int, armed: bool) -> int:
+    """HEARTBEAT base_mode as PX4 sets it (mavlink_messages get_mavlink_navigation_mode)."""
+    flags = MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_FLAG_SAFETY_ARMED if armed else 0)
+    if main == MAIN_POSCTL:
+        flags |= (MODE_FLAG_MANUAL_INPUT_ENABLED | MODE_FLAG_STABILIZE_ENABLED
+                  | MODE_FLAG_GUIDED_ENABLED)
+    elif main in (MAIN_AUTO, MAIN_OFFBOARD):
+        flags |= MODE_FLAG_AUTO_ENABLED | MODE_FLAG_STABILIZE_ENABLED | MODE_FLAG_GUIDED_ENABLED
+    return flags
+
+
+def yaw_of(q_WB) -> float:
+    w, x, y, z = (float(c) for c in q_WB)
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    result: int  # MAV_RESULT
+    text: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == MAV_RESULT_ACCEPTED
+
+
+@dataclass(frozen=True)
+class StatusText:
+    severity: int  # MAV_SEVERITY
+    text: str
+
+
+@dataclass(frozen=True)
+class CommanderOutput:
+    armed: bool
+    trajectory: object  # flightstack.trajectory.Trajectory
+    trajectory_changed: bool  # a new trajectory since the last update: controller.set_trajectory
+    custom_mode: int
+    landed_state: int  # MAV_LANDED_STATE
+
+
+@dataclass(frozen=True)
+class CommanderState:
+    """A consistent snapshot for telemetry and the heartbeat."""
+
+    t: float | None  # time of the last update, s (None before the first)
+    armed: bool
+    main: int
+    sub: int
+    mode_name: str
+    custom_mode: int
+    base_mode: int
+    system_status: int  # MAV_STATE
+    landed_state: int  # MAV_LANDED_STATE
+    home_W: np.ndarray
+    takeoff_alt: float  # m above home (MIS_TAKEOFF_ALT)
+    cruise_speed: float  # m/s (MPC_XY_CRUISE or DO_CHANGE_SPEED)
+    failsafe: bool  # offboard loss hold active
+    offboard_stream: bool  # a setpoint younger than COM_OF_LOSS_T
+    gcs_lost: bool  # no GCS heartbeat for COM_DL_LOSS_T
+    mission_count: int
+    orbit: tuple | None  # (center_W, signed radius (> 0 clockwise), speed) while orbiting
+    trajectory: object  # the reference being flown (evaluate at t for POSITION_TARGET_*)
+    armable: bool  # the pre-arm checks pass (or armed): SYS_STATUS PREARM_CHECK health
+
+
+def _finite(x) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
+
+
+def _fmt(x) -> str:
+    return "[" + ", ".join(f"{v:.2f}" for v in np.asarray(x, dtype=float)) + "]"
+
+
+class Commander:
+    def __init__(self, params: CommanderParams, vehicle: VehicleParams, home_W=None) -> None:
+        self._lock = threading.RLock()
+        self._params = params
+        self._vehicle = vehicle
+        self._home = np.zeros(3) if home_W is None else np.asarray(home_W, float).reshape(3).copy()
+        self._t: float | None = None
+        self._p = self._v = None  # last finite measurement
+        self._yaw = 0.0
+        self._armed = False
+        self._main, self._sub = MAIN_POSCTL, SUB_POSCTL_POSCTL
+        self._landed = LANDED_ON_GROUND
+        self._traj = None
+        self._changed = False
+        self._pending = None  # plan(t, p, v, a, j, yaw) -> trajectory, built in update()
+        self._disarmed_hover: Hover | None = None
+        self._cruise_override: float | None = None
+        self._land_cond_since: float | None = None
+        self._land_t0: float | None = None  # landing phase from this time (LAND, RTL)
+        self._takeoff_target: np.ndarray | None = None
+        self._goal: tuple | None = None  # (target_W, speed) of the last reposition
+        self._orbit: tuple | None = None  # (center_W, signed radius, speed)
+        self._sp = None  # newest offboard setpoint (t, p|None, v|None, yaw|None)
+        self._sp_planned = None  # the setpoint the offboard trajectory was built for
+        self._failsafe = False
+        self._gcs_t: float | None = None
+        self._gcs_lost = False
+        self._mission: list = []
+        self._texts: deque[StatusText] = deque(maxlen=TEXTS_MAX)
+
+    # -- configuration -------------------------------------------------------
+    def set_params(self, params: CommanderParams) -> None:
+        """New validated parameters (e.g. after a PARAM_SET); used from the next request."""
+        with self._lock:
+            self._params = params
+
+    def set_home(self, home_W) -> CommandResult:
+        if not _finite(home_W):
+            return self._deny(DENIED, "set home: NaN")
+        with self._lock:
+            self._home = np.asarray(home_W, dtype=float).reshape(3).copy()
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def set_mission(self, items) -> CommandResult:
+        """Store the mission items (a list); an empty list clears the mission."""
+        with self._lock:
+            self._mission = list(items)
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def gcs_heartbeat(self, t: float) -> None:
+        """A HEARTBEAT from the ground station at time t (the commander's time base)."""
+        with self._lock:
+            self._gcs_t = float(t)
+            if self._gcs_lost:
+                self._gcs_lost = False
+                self._say(SEVERITY_INFO, "Connection to ground station regained")
+
+    # -- helpers (lock held) -------------------------------------------------
+    def _say(self, severity: int, text: str) -> None:
+        self._texts.append(StatusText(severity, text))
+
+    def _deny(self, result: int, text: str) -> CommandResult:
+        with self._lock:
+            self._say(SEVERITY_CRITICAL if result == DENIED else SEVERITY_WARNING, text)
+        return CommandResult(result, text)
+
+    def _ok(self, text: str = "") -> CommandResult:
+        return CommandResult(MAV_RESULT_ACCEPTED, text)
+
+    def _set_mode(self, main: int, sub: int) -> None:
+        self._main, self._sub = main, sub
+        self._failsafe = False
+        self._goal = None
+        self._orbit = None
+        self._land_t0 = None
+        self._sp_planned = None
+
+    @property
+    def _cruise(self) -> float:
+        if self._cruise_override is None:
+            return self._params.mpc_xy_cruise
+        return self._cruise_override
+
+    def _stream_ok(self) -> bool:
+        if self._sp is None:
+            return False
+        now = self._sp[0] if self._t is None else self._t
+        return now - self._sp[0] <= self._params.com_of_loss_t
+
+    def _flying(self) -> bool:
+        return self._armed and self._landed != LANDED_ON_GROUND
+
+    def _line_limits(self, d: np.ndarray, speed: float) -> tuple[float, float]:
+        """Speed and acceleration along direction d within the horizontal and vertical limits."""
+        n = float(np.linalg.norm(d))
+        if n == 0.0:
+            return speed, self._params.mpc_acc_hor
+        pr = self._params
+        xy, z = float(np.hypot(d[0], d[1])) / n, float(d[2]) / n
+        vz_max = pr.mpc_z_vel_max_up if z > 0 else pr.mpc_z_vel_max_dn
+        az_max = pr.mpc_acc_up_max if z > 0 else pr.mpc_acc_down_max
+        v = min(speed / xy if xy > 1e-9 else np.inf, vz_max / abs(z) if abs(z) > 1e-9 else np.inf)
+        a = min(pr.mpc_acc_hor / xy if xy > 1e-9 else np.inf,
+                az_max / abs(z) if abs(z) > 1e-9 else np.inf)
+        return float(v), float(a)
+
+    def _brake(self, t, p, v, a, j, yaw):
+        """Transition from the current state to rest; (trajectory, t_rest, p_rest)."""
+        pr = self._params
+        T = max(BRAKE_T_MIN_S, 2.5 * float(np.hypot(v[0], v[1])) / pr.mpc_acc_hor,
+                2.5 * abs(float(v[2])) / min(pr.mpc_acc_up_max, pr.mpc_acc_down_max))
+        p_rest = p + v * T / 2.0
+        tr = Transition(t, T, p, v, a, j, p_rest, None, yaw0=yaw)
+        return tr, tr.t_end, p_rest
+
+    def _hold_plan(self):
+        def plan(t, p, v, a, j, yaw):
+            if np.linalg.norm(v) < 0.05 and np.linalg.norm(a) < 0.05:
+                return Hover(p, yaw)
+            return self._brake(t, p, v, a, j, yaw)[0]
+        return plan
+
+    def _then(self, make_next):
+        """Brake to rest, then the trajectory make_next(t_rest, p_rest, yaw) returns."""
+        def plan(t, p, v, a, j, yaw):
+            br, t1, p1 = self._brake(t, p, v, a, j, yaw)
+            return Sequence([(t, br), (t1, make_next(t1, p1, yaw))])
+        return plan
+
+    # -- requests ------------------------------------------------------------
+    def arm(self, arm: bool, force: bool = False) -> CommandResult:
+        with self._lock:
+            if arm:
+                return self._arm_locked(force)
+            if not self._armed:
+                return self._ok("already disarmed")
+            if self._landed != LANDED_ON_GROUND and not force:
+                return self._deny(DENIED, "Disarming denied: not landed")
+            self._disarm_locked("Disarmed" + (" (forced)" if force else ""))
+            return self._ok()
+
+    def _prearm_failure(self) -> str | None:
+        """Why arming (without force) would be refused, or None."""
+        if self._p is None:
+            return "Arming denied: no position measurement"
+        dz = float(self._p[2] - self._home[2])
+        speed = float(np.linalg.norm(self._v))
+        if dz > ARM_Z_TOL_M or speed > LAND_V_TOL_M_S:
+            return f"Arming denied: not landed (z {dz:.2f} m above home, |v| {speed:.2f} m/s)"
+        return None
+
+    def _arm_locked(self, force: bool) -> CommandResult:
+        if self._armed:
+            return self._ok("already armed")
+        why = self._prearm_failure()
+        if why is not None and (self._p is None or not force):
+            return self._deny(TEMPORARILY_REJECTED, why)
+        dz = float(self._p[2] - self._home[2])
+        self._armed = True
+        self._landed = LANDED_ON_GROUND if dz <= ARM_Z_TOL_M else LANDED_IN_AIR
+        keep = ((self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_LOITER)
+                or (self._main == MAIN_OFFBOARD and self._stream_ok()))
+        if not keep:
+            self._set_mode(MAIN_POSCTL, SUB_POSCTL_POSCTL)
+        self._failsafe = False
+        self._land_cond_since = None
+        self._disarmed_hover = None
+        self._sp_planned = None
+        self._pending = self._hold_plan()
+        self._say(SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        return self._ok()
+
+    def _disarm_locked(self, text: str) -> None:
+        self._armed = False
+        self._landed = LANDED_ON_GROUND
+        self._pending = None
+        self._failsafe = False
+        self._takeoff_target = None
+        self._land_cond_since = None
+        self._say(SEVERITY_INFO, text)
+
+    def takeoff(self, alt_m: float | None = None) -> CommandResult:
+        """Climb to alt_m above home (None or NaN: MIS_TAKEOFF_ALT), then AUTO.LOITER."""
+        with self._lock:
+            return self._takeoff_locked(alt_m)
+
+    def _takeoff_locked(self, alt_m) -> CommandResult:
+        alt = self._params.mis_takeoff_alt if alt_m is None else float(alt_m)
+        if math.isnan(alt):  # MAVSDK sends NaN: PX4 takes MIS_TAKEOFF_ALT
+            alt = self._params.mis_takeoff_alt
+        alt_max = _field_max(CommanderParams, "mis_takeoff_alt")
+        if not math.isfinite(alt):
+            return self._deny(DENIED, f"Takeoff denied: altitude {alt} m")
+        if alt <= 0.0:
+            return self._deny(DENIED, f"Takeoff denied: altitude {alt:g} m is not above home")
+        if alt > alt_max:
+            return self._deny(DENIED, f"Takeoff denied: altitude {alt:g} m above the "
+                                      f"{alt_max:g} m limit")
+        if not self._armed:
+            return self._deny(DENIED, "Takeoff denied: not armed")
+        if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_TAKEOFF):
+            return self._ok("already taking off")
+        if self._landed != LANDED_ON_GROUND:
+            return self._deny(TEMPORARILY_REJECTED, "Takeoff denied: already flying")
+        self._set_mode(MAIN_AUTO, SUB_AUTO_TAKEOFF)
+        self._landed = LANDED_TAKEOFF
+        target_z = float(self._home[2]) + alt
+        self._takeoff_target = np.array([self._p[0], self._p[1], target_z])
+        pr = self._params
+
+        def plan(t, p, v, a, j, yaw):
+            self._takeoff_target = np.array([p[0], p[1], target_z])
+            return Takeoff(p, target_z - p[2], t, pr.mpc_tko_speed, pr.mpc_acc_up_max, yaw)
+        self._pending = plan
+        self._say(SEVERITY_INFO, f"Takeoff to {alt:.1f} m above home")
+        return self._ok()
+
+    def land(self) -> CommandResult:
+        with self._lock:
+            return self._land_locked()
+
+    def _land_locked(self) -> CommandResult:
+        if not self._armed:
+            return self._deny(TEMPORARILY_REJECTED, "Land denied: not armed")
+        if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_LAND):
+            return self._ok("already landing")
+        self._set_mode(MAIN_AUTO, SUB_AUTO_LAND)
+        pr, ground = self._params, float(self._home[2])
+
+        def land_from(t1, p1, yaw):
+            self._land_t0 = t1
+            return Land(p1, t1, pr.mpc_land_speed, ground, pr.mpc_acc_down_max, yaw)
+        self._land_t0 = math.inf  # set by the plan
+        self._pending = self._then(land_from)
+        self._say(SEVERITY_INFO, "Landing at current position")
+        return self._ok()
+
+    def rtl(self) -> CommandResult:
+        with self._lock:
+            return self._rtl_locked()
+
+    def _rtl_locked(self) -> CommandResult:
+        if not self._armed:
+            return self._deny(TEMPORARILY_REJECTED, "RTL denied: not armed")
+        if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_RTL):
+            return self._ok("already returning")
+        if self._landed == LANDED_ON_GROUND:
+            return self._deny(TEMPORARILY_REJECTED, "RTL denied: landed")
+        self._set_mode(MAIN_AUTO, SUB_AUTO_RTL)
+        pr, home = self._params, self._home.copy()
+        cruise = self._cruise
+
+        def plan(t, p, v, a, j, yaw):
+            br, t1, p1 = self._brake(t, p, v, a, j, yaw)
+            pieces = [(t, br)]
+            z_rtl = max(float(p1[2]), float(home[2]) + pr.rtl_return_alt)
+            for target, speed in ((np.array([p1[0], p1[1], z_rtl]), pr.mpc_z_vel_max_up),
+                                  (np.array([home[0], home[1], z_rtl]), cruise)):
+                if np.linalg.norm(target - p1) > 1e-3:
+                    vmax, acc = self._line_limits(target - p1, speed)
+                    mv = Move(p1, target, t1, vmax, acc, yaw)
+                    pieces.append((t1, mv))
+                    t1, p1 = mv.t_end, target
+            self._land_t0 = t1
+            pieces.append((t1, Land(p1, t1, pr.mpc_land_speed, float(home[2]),
+                                    pr.mpc_acc_down_max, yaw)))
+            return Sequence(pieces)
+        self._land_t0 = math.inf
+        self._pending = plan
+        self._say(SEVERITY_INFO, f"RTL: return at {pr.rtl_return_alt:.1f} m above home")
+        return self._ok()
+
+    def set_mode(self, main: int, sub: int = 0) -> CommandResult:
+        """DO_SET_MODE with PX4's custom main and sub mode."""
+        with self._lock:
+            try:
+                if not (math.isfinite(float(main)) and math.isfinite(float(sub))):
+                    return self._deny(DENIED, "Mode change denied: NaN")
+                main_i, sub_i = int(main), int(sub)
+            except (TypeError, ValueError):
+                return self._deny(DENIED, f"Mode change denied: bad mode {main!r}.{sub!r}")
+            if main_i in _UNSUPPORTED_MAIN:
+                return self._deny(UNSUPPORTED, f"Mode {_UNSUPPORTED_MAIN[main_i]} not supported "
+                                               "(no manual control input)")
+            if (main_i, sub_i) not in MODE_NAMES:
+                return self._deny(UNSUPPORTED, f"Mode {main_i}.{sub_i} not supported")
+            if (main_i, sub_i) == (self._main, self._sub):
+                return self._ok("already in " + MODE_NAMES[(main_i, sub_i)])
+            if main_i == MAIN_AUTO:
+                if sub_i == SUB_AUTO_TAKEOFF:
+                    return self._takeoff_locked(None)
+                if sub_i == SUB_AUTO_LAND:
+                    return self._land_locked()
+                if sub_i == SUB_AUTO_RTL:
+                    return self._rtl_locked()
+                if sub_i == SUB_AUTO_MISSION:
+                    return self._mission_locked()
+                return self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
+            if main_i == MAIN_OFFBOARD:
+                if not self._stream_ok():
+                    return self._deny(DENIED, "Offboard denied: no setpoint stream "
+                                              f"(none within COM_OF_LOSS_T "
+                                              f"{self._params.com_of_loss_t:g} s)")
+                self._set_mode(MAIN_OFFBOARD, 0)
+                self._sp_planned = None  # planned in update()
+                return self._ok()
+            if sub_i == SUB_POSCTL_ORBIT:
+                return self._deny(DENIED, "Orbit mode: use DO_ORBIT (centre, radius, speed)")
+            return self._hold_locked(MAIN_POSCTL, SUB_POSCTL_POSCTL)
+
+    def _hold_locked(self, main: int, sub: int) -> CommandResult:
+        self._set_mode(main, sub)
+        if self._armed:
+            self._pending = self._hold_plan()
+        return self._ok()
+
+    def mission_start(self) -> CommandResult:
+        """MAV_CMD_MISSION_START: as set_mode(AUTO, MISSION)."""
+        with self._lock:
+            return self._mission_locked()
+
+    def _mission_locked(self) -> CommandResult:
+        if not self._mission:
+            return self._deny(DENIED, "Mission denied: no mission loaded")
+        return self._deny(UNSUPPORTED, "Mission denied: mission execution not implemented")
+
+    def reposition(self, p_W, speed: float | None = None) -> CommandResult:
+        """DO_REPOSITION: fly to p_W (NaN entries: keep the current coordinate) and hold
+        there in AUTO.LOITER, at `speed` (None, NaN or <= 0: the cruise speed)."""
+        with self._lock:
+            if not self._flying():
+                return self._deny(TEMPORARILY_REJECTED, "Reposition denied: not flying")
+            p = np.asarray(p_W, dtype=float).reshape(3)
+            if np.any(np.isinf(p)):
+                return self._deny(DENIED, f"Reposition denied: position {_fmt(p)}")
+            target = np.where(np.isnan(p), self._p, p)
+            if target[2] < self._home[2]:
+                return self._deny(DENIED, f"Reposition denied: altitude {target[2]:.2f} m "
+                                          "below home")
+            if speed is None or not speed > 0.0:  # None, NaN, -1
+                speed = self._cruise
+            speed = float(speed)
+            if speed > self._params.mpc_xy_vel_max:
+                return self._deny(DENIED, f"Reposition denied: speed {speed:g} m/s above "
+                                          f"MPC_XY_VEL_MAX {self._params.mpc_xy_vel_max:g}")
+            if (self._goal is not None and self._main == MAIN_AUTO
+                    and np.allclose(self._goal[0], target) and self._goal[1] == speed):
+                return self._ok("already repositioning there")
+            self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER)
+            self._goal = (target.copy(), speed)
+            self._pending = self._reposition_plan(target, speed)
+            return self._ok()
+
+    def _reposition_plan(self, target, speed):
+        def move(t1, p1, yaw):
+            vmax, acc = self._line_limits(target - p1, speed)
+            return Move(p1, target, t1, vmax, acc, yaw)
+        return self._then(move)
+
+    def orbit(self, center_W, radius: float, speed: float) -> CommandResult:
+        """DO_ORBIT: circle center_W at |radius| (m) and |speed| (m/s); radius * speed > 0
+        orbits clockwise seen from above (MAVLink's sign). NaN: the current orbit's value,
+        else (centre) the current position / (speed) 1 m/s; a NaN radius needs an orbit."""
+        with self._lock:
+            if not self._flying():
+                return self._deny(TEMPORARILY_REJECTED, "Orbit denied: not flying")
+            cur = self._orbit
+            c = np.asarray(center_W, dtype=float).reshape(3)
+            c = np.where(np.isnan(c), cur[0] if cur else self._p, c)
+            r, s = float(radius), float(speed)
+            if math.isnan(r):
+                if cur is None:
+                    return self._deny(DENIED, "Orbit denied: radius NaN")
+                r = cur[1]
+            if math.isnan(s):
+                s = abs(cur[2]) if cur else ORBIT_DEFAULT_SPEED_M_S
+            if not (_finite(c) and math.isfinite(r) and math.isfinite(s)):
+                return self._deny(DENIED, "Orbit denied: infinite parameter")
+            pr = self._params
+            if not ORBIT_RADIUS_MIN_M <= abs(r) <= pr.mc_orbit_rad_max:
+                return self._deny(DENIED, f"Orbit denied: radius {abs(r):g} m outside "
+                                          f"[{ORBIT_RADIUS_MIN_M:g}, MC_ORBIT_RAD_MAX "
+                                          f"{pr.mc_orbit_rad_max:g}] m")
+            if s == 0.0 or abs(s) > pr.mpc_xy_vel_max:
+                return self._deny(DENIED, f"Orbit denied: speed {abs(s):g} m/s outside "
+                                          f"(0, MPC_XY_VEL_MAX {pr.mpc_xy_vel_max:g}] m/s")
+            if s * s / abs(r) > pr.mpc_acc_hor:
+                return self._deny(DENIED, f"Orbit denied: centripetal acceleration "
+                                          f"{s * s / abs(r):.2f} m/s^2 above MPC_ACC_HOR "
+                                          f"{pr.mpc_acc_hor:g}")
+            if c[2] < self._home[2] + IN_AIR_Z_M:
+                return self._deny(DENIED, f"Orbit denied: altitude {c[2]:.2f} m too low")
+            signed_r = math.copysign(abs(r), r * s)  # > 0: clockwise
+            new = (c.copy(), signed_r, abs(s))
+            if (cur is not None and self._main == MAIN_POSCTL and np.allclose(cur[0], c)
+                    and cur[1] == signed_r and cur[2] == abs(s)):
+                return self._ok("already orbiting")
+            self._set_mode(MAIN_POSCTL, SUB_POSCTL_ORBIT)
+            self._orbit = new
+            approach = min(self._cruise, pr.mpc_z_vel_max_dn)
+            acc = min(pr.mpc_acc_hor, pr.mpc_acc_down_max)
+
+            def orbit_from(t1, p1, yaw):
+                return Orbit(c, abs(r), abs(s), t1, p1, yaw=yaw, ccw=signed_r < 0,
+                             approach_speed=approach, accel=acc)
+            self._pending = self._then(orbit_from)
+            return self._ok()
+
+    def change_speed(self, speed: float) -> CommandResult:
+        """DO_CHANGE_SPEED (ground speed): the cruise speed of the next moves; -1: no change,
+        -2: back to MPC_XY_CRUISE. A reposition under way is re-planned at the new speed."""
+        with self._lock:
+            s = float(speed)
+            if math.isnan(s):
+                return self._deny(DENIED, "Change speed denied: NaN")
+            if s == -1.0:
+                return self._ok("speed unchanged")
+            if s == -2.0:
+                self._cruise_override = None
+                return self._ok(f"speed back to MPC_XY_CRUISE {self._params.mpc_xy_cruise:g}")
+            if not s > 0.0:
+                return self._deny(DENIED, f"Change speed denied: {s:g} m/s is not positive")
+            if s > self._params.mpc_xy_vel_max:
+                return self._deny(DENIED, f"Change speed denied: {s:g} m/s above "
+                                          f"MPC_XY_VEL_MAX {self._params.mpc_xy_vel_max:g}")
+            self._cruise_override = s
+            goal = self._goal
+            if (goal is not None and self._armed and self._main == MAIN_AUTO
+                    and self._traj is not None and self._t is not None
+                    and self._t < getattr(self._traj, "t_end", -math.inf)):
+                self._goal = (goal[0], s)
+                self._pending = self._reposition_plan(goal[0], s)
+            return self._ok()
+
+    def offboard_setpoint(self, t: float, p_W, v_W=None, yaw: float = 0.0) -> None:
+        """An offboard setpoint at time t (the commander's time base): position p_W and/or
+        velocity v_W (None or NaN: not given; at least one), yaw (NaN: keep)."""
+        p = None if p_W is None else np.asarray(p_W, dtype=float).reshape(3)
+        v = None if v_W is None else np.asarray(v_W, dtype=float).reshape(3)
+        p = None if p is None or not _finite(p) else p.copy()
+        v = None if v is None or not _finite(v) else v.copy()
+        if p is None and v is None:
+            return
+        y = None if yaw is None or not math.isfinite(float(yaw)) else float(yaw)
+        with self._lock:
+            self._sp = (float(t), p, v, y)
+
+    # -- the control-rate step -------------------------------------------------
+    def update(self, t: float, meas) -> CommanderOutput:
+        """Once per control sample: measurement in, the trajectory to fly out."""
+        with self._lock:
+            t = float(t)
+            self._t = t
+            if _finite(meas.p_W) and _finite(meas.v_W) and _finite(meas.q_WB):
+                self._p = np.array(meas.p_W, dtype=float)
+                self._v = np.array(meas.v_W, dtype=float)
+                self._yaw = yaw_of(meas.q_WB)
+            if self._p is None:  # nothing measured yet
+                if self._traj is None:
+                    self._assign(Hover(self._home))
+                return self._output(self._traj)
+            self._watch_links(t)
+            if self._armed and self._main == MAIN_OFFBOARD and not self._stream_ok():
+                self._set_mode(MAIN_POSCTL, SUB_POSCTL_POSCTL)  # PX4 COM_OBL_RC_ACT 0
+                self._failsafe = True
+                self._pending = self._hold_plan()
+                self._say(SEVERITY_CRITICAL, "Offboard setpoints lost: position hold")
+            if self._armed and self._pending is not None:
+                plan, self._pending = self._pending, None
+                self._assign(plan(t, *self._start_state(t)))
+            if self._armed and self._main == MAIN_OFFBOARD:
+                self._offboard_step(t)
+            if not self._armed:
+                self._disarmed_step()
+            self._landed_step(t)
+            if not self._armed:  # just disarmed by the landing
+                self._disarmed_step()
+            return self._output(self._traj)
+
+    def _output(self, traj) -> CommanderOutput:
+        changed, self._changed = self._changed, False
+        return CommanderOutput(self._armed, traj, changed, custom_mode(self._main, self._sub),
+                               self._landed)
+
+    def _assign(self, traj) -> None:
+        self._traj = traj
+        self._changed = True
+
+    def _start_state(self, t):
+        a = j = np.zeros(3)
+        yaw = self._yaw
+        if self._traj is not None and self._armed:
+            _, _, a, j = (np.asarray(x, dtype=float) for x in self._traj.state(t))
+            yaw = float(self._traj.heading(t)[0])
+        return self._p.copy(), self._v.copy(), a, j, yaw
+
+    def _disarmed_step(self) -> None:
+        h = self._disarmed_hover
+        if h is None or self._traj is not h or np.linalg.norm(self._p - h.p_W) > 0.1:
+            self._disarmed_hover = Hover(self._p, self._yaw)
+            self._assign(self._disarmed_hover)
+
+    def _watch_links(self, t: float) -> None:
+        if (self._gcs_t is not None and not self._gcs_lost
+                and t - self._gcs_t > self._params.com_dl_loss_t):
+            self._gcs_lost = True
+            self._say(SEVERITY_CRITICAL, "Connection to ground station lost")
+
+    def _offboard_step(self, t: float) -> None:
+        """(Re)plan towards the newest setpoint when it differs from the one planned for."""
+        sp = self._sp
+        if self._sp_planned is not None and not _setpoint_moved(self._sp_planned, sp):
+            return
+        self._sp_planned = sp
+        p0, v0, a0, j0, yaw0 = self._start_state(t)
+        t_sp, p_sp, v_sp, yaw_sp = sp
+        v1 = np.zeros(3) if v_sp is None else v_sp
+        base = p0 + v1 * OFFBOARD_T_MIN_S if p_sp is None else p_sp + v1 * (t - t_sp)
+        pr = self._params
+        dist = float(np.linalg.norm(base - p0))
+        T = max(OFFBOARD_T_MIN_S, 2.2 * dist / pr.mpc_xy_vel_max,
+                math.sqrt(7.5 * dist / pr.mpc_acc_hor))
+        if p_sp is None:
+            target = p0 + (v0 + v1) * T / 2.0  # reach v1 without a position goal
+        else:
+            target = base + v1 * T
+        self._assign(Transition(t, T, p0, v0, a0, j0, target, v1, yaw0=yaw0, yaw1=yaw_sp))
+
+    def _landed_step(self, t: float) -> None:
+        if not self._armed:
+            self._landed = LANDED_ON_GROUND
+            return
+        dz = float(self._p[2] - self._home[2])
+        cond = dz <= LAND_Z_TOL_M and float(np.linalg.norm(self._v)) < LAND_V_TOL_M_S
+        if cond:
+            if self._land_cond_since is None:
+                self._land_cond_since = t
+        else:
+            self._land_cond_since = None
+        landed_for = 0.0 if self._land_cond_since is None else t - self._land_cond_since
+        detected = cond and landed_for >= self._params.lndmc_trig_time
+        mode = (self._main, self._sub)
+        if mode == (MAIN_AUTO, SUB_AUTO_TAKEOFF):
+            self._landed = LANDED_TAKEOFF
+            tgt = self._takeoff_target
+            if (self._traj is not None and t >= getattr(self._traj, "t_end", math.inf)
+                    and tgt is not None and np.linalg.norm(self._p - tgt) < TAKEOFF_DONE_M
+                    and np.linalg.norm(self._v) < TAKEOFF_DONE_V_M_S):
+                self._main, self._sub = MAIN_AUTO, SUB_AUTO_LOITER  # keeps the trajectory
+                self._landed = LANDED_IN_AIR
+                self._say(SEVERITY_INFO, "Takeoff complete: holding")
+            return
+        landing = (mode in ((MAIN_AUTO, SUB_AUTO_LAND), (MAIN_AUTO, SUB_AUTO_RTL))
+                   and self._land_t0 is not None and t >= self._land_t0)
+        if landing:
+            if detected:
+                self._say(SEVERITY_INFO, "Landing detected")
+                self._disarm_locked("Disarmed by landing")
+                return
+            if self._landed != LANDED_ON_GROUND or not cond:
+                self._landed = LANDED_LANDING
+            return
+        if self._landed in (LANDED_ON_GROUND, LANDED_TAKEOFF) and dz > IN_AIR_Z_M:
+            self._landed = LANDED_IN_AIR
+        elif self._landed == LANDED_TAKEOFF:
+            self._landed = LANDED_IN_AIR
+        elif self._landed in (LANDED_IN_AIR, LANDED_LANDING) and detected:
+            self._landed = LANDED_ON_GROUND
+            self._say(SEVERITY_INFO, "Landing detected")
+
+    # -- telemetry -----------------------------------------------------------------
+    def snapshot(self) -> CommanderState:
+        with self._lock:
+            status = (MAV_STATE_STANDBY if not self._armed
+                      else MAV_STATE_CRITICAL if self._failsafe else MAV_STATE_ACTIVE)
+            orbit = None
+            if self._orbit is not None:
+                orbit = (self._orbit[0].copy(), self._orbit[1], self._orbit[2])
+            return CommanderState(
+                t=self._t, armed=self._armed, main=self._main, sub=self._sub,
+                mode_name=MODE_NAMES.get((self._main, self._sub), "?"),
+                custom_mode=custom_mode(self._main, self._sub),
+                base_mode=base_mode_flags(self._main, self._armed),
+                system_status=status, landed_state=self._landed, home_W=self._home.copy(),
+                takeoff_alt=self._params.mis_takeoff_alt, cruise_speed=self._cruise,
+                failsafe=self._failsafe, offboard_stream=self._stream_ok(),
+                gcs_lost=self._gcs_lost, mission_count=len(self._mission), orbit=orbit,
+                trajectory=self._traj,
+                armable=self._armed or self._prearm_failure() is None,
+            )
+
+    def pop_texts(self) -> list[StatusText]:
+        """The status texts queued since the last call (oldest first), for STATUSTEXT."""
+        with self._lock:
+            out = list(self._texts)
+            self._texts.clear()
+            return out
+
+
+def _setpoint_moved(old, new, tol_p: float = 0.01, tol_v: float = 0.01,
+                    tol_yaw: float = 0.01) -> bool:
+    """Does setpoint `new` differ from `old` carried forward at its velocity?"""
+    t0, p0, v0, y0 = old
+    t1, p1, v1, y1 = new
+    if (p0 is None) != (p1 is None) or (v0 is None) != (v1 is None) or (y0 is None) != (y1 is None):
+        return True
+    if v1 is not None and np.linalg.norm(v1 - v0) > tol_v:
+        return True
+    if p1 is not None:
+        pred = p0 + (np.zeros(3) if v0 is None else v0) * (t1 - t0)
+        if np.linalg.norm(p1 - pred) > tol_p:
+            return True
+    return y1 is not None and abs((y1 - y0 + math.pi) % (2 * math.pi) - math.pi) > tol_yaw
+
+
+def _field_max(cls, name: str) -> float:
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return float(f.metadata["max"])
+    raise KeyError(name)  # pragma: no cover

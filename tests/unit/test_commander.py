@@ -1,0 +1,420 @@
+"""The commander (flightstack/commander.py): PX4 modes, arming, refusals, landing.
+
+Mode logic is driven by a kinematic vehicle that follows the reference exactly
+(with flat ground at z = 0); one test flies the real closed loop (sitl physics
+and the DCA controller): arm, take off to 2 m, orbit r = 2 m at 1.5 m/s, land,
+disarmed on the ground by the landing detector.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from flightstack import commander as cm
+from flightstack.commander import (
+    DENIED,
+    MAV_RESULT_ACCEPTED,
+    TEMPORARILY_REJECTED,
+    UNSUPPORTED,
+    Commander,
+    custom_mode,
+)
+from flightstack.control.types import Measurement
+from flightstack.params import load_params
+from flightstack.trajectory import Hover
+
+PARAMS = load_params()
+Q_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+DT = 0.002  # 500 Hz
+
+
+class KinematicVehicle:
+    """Follows the commander's reference exactly; rests on the ground at z = 0."""
+
+    def __init__(self, cmd: Commander, p0=(0.0, 0.0, 0.0)):
+        self.cmd = cmd
+        self.t = 0.0
+        self.p = np.array(p0, dtype=float)
+        self.v = np.zeros(3)
+        self.traj = None
+        self.outputs = []
+
+    def run(self, duration: float, until=None):
+        for _ in range(round(duration / DT)):
+            out = self.cmd.update(self.t, Measurement(self.t, self.p.copy(), Q_LEVEL,
+                                                      self.v.copy(), np.zeros(3)))
+            self.outputs.append(out)
+            if out.trajectory_changed:
+                self.traj = out.trajectory
+            self.t += DT
+            if out.armed:
+                p, v = (np.array(x, dtype=float) for x in self.traj.state(self.t)[:2])
+                if p[2] < 0.0:
+                    p[2], v[2] = 0.0, 0.0
+                self.p, self.v = p, v
+            if until is not None and until(self):
+                return True
+        return until is None
+
+
+def _commander(**overrides) -> Commander:
+    cp = dataclasses.replace(PARAMS.commander, **overrides)
+    return Commander(cp, PARAMS.vehicle, np.zeros(3))
+
+
+def _flying(alt: float = 2.0):
+    cmd = _commander()
+    veh = KinematicVehicle(cmd)
+    veh.run(0.05)
+    assert cmd.arm(True).result == MAV_RESULT_ACCEPTED
+    assert cmd.takeoff(alt).result == MAV_RESULT_ACCEPTED
+    assert veh.run(10.0, until=lambda v: cmd.snapshot().mode_name == "AUTO.LOITER")
+    return cmd, veh
+
+
+def test_custom_mode_encoding_matches_px4():
+    table = {(3, 0): 196608, (6, 0): 393216, (4, 2): 33816576, (4, 3): 50593792,
+             (4, 4): 67371008, (4, 5): 84148224, (4, 6): 100925440}
+    for (main, sub), value in table.items():
+        assert custom_mode(main, sub) == value
+    assert cm.base_mode_flags(cm.MAIN_AUTO, True) == 1 | 4 | 8 | 16 | 128
+    assert cm.base_mode_flags(cm.MAIN_POSCTL, False) == 1 | 8 | 16 | 64
+
+
+def test_disarmed_on_the_ground_outputs_a_hover_and_standby():
+    cmd = _commander()
+    veh = KinematicVehicle(cmd, p0=(0.3, -0.2, 0.0))
+    veh.run(0.1)
+    out = veh.outputs[-1]
+    assert not out.armed and isinstance(out.trajectory, Hover)
+    np.testing.assert_allclose(out.trajectory.p_W, [0.3, -0.2, 0.0])
+    assert sum(o.trajectory_changed for o in veh.outputs) == 1  # not rebuilt every sample
+    s = cmd.snapshot()
+    assert s.system_status == cm.MAV_STATE_STANDBY and s.landed_state == cm.LANDED_ON_GROUND
+    assert s.custom_mode == custom_mode(3, 0) and s.base_mode & 128 == 0
+    assert s.armable
+
+
+def test_arm_requires_a_measurement_and_the_ground():
+    cmd = _commander()
+    r = cmd.arm(True)
+    assert r.result == TEMPORARILY_REJECTED and "measurement" in r.text
+    assert cmd.arm(True, force=True).result == TEMPORARILY_REJECTED  # not even forced
+    assert not cmd.snapshot().armable
+    veh = KinematicVehicle(cmd, p0=(0.0, 0.0, 1.5))  # not on the ground
+    veh.run(0.02)
+    assert not cmd.snapshot().armable
+    r = cmd.arm(True)
+    assert r.result == TEMPORARILY_REJECTED and "not landed" in r.text
+    assert cmd.arm(True, force=True).accepted
+    assert cmd.snapshot().landed_state == cm.LANDED_IN_AIR
+    assert cmd.arm(True).accepted  # already armed: answered, nothing done
+    texts = [x.text for x in cmd.pop_texts()]
+    assert any("Arming denied" in x for x in texts) and cmd.pop_texts() == []
+
+
+def test_takeoff_refusals():
+    cmd = _commander()
+    veh = KinematicVehicle(cmd)
+    veh.run(0.02)
+    r = cmd.takeoff(2.0)
+    assert r.result == DENIED and "not armed" in r.text
+    cmd.arm(True)
+    for alt, why in ((-1.0, "not above home"), (0.0, "not above home"),
+                     (500.0, "limit"), (math.inf, "altitude")):
+        r = cmd.takeoff(alt)
+        assert r.result == DENIED and why in r.text, (alt, r)
+    assert cmd.snapshot().mode_name == "POSCTL"
+
+
+def test_takeoff_to_the_default_altitude_then_loiter_and_no_restart():
+    cmd = _commander(mis_takeoff_alt=3.0)
+    veh = KinematicVehicle(cmd)
+    veh.run(0.02)
+    cmd.arm(True)
+    veh.run(0.1)
+    assert cmd.takeoff(float("nan")).accepted  # MAVSDK's NaN: MIS_TAKEOFF_ALT
+    veh.run(0.5)
+    assert cmd.snapshot().landed_state == cm.LANDED_TAKEOFF
+    traj = veh.traj
+    r = cmd.takeoff(3.0)
+    assert r.accepted and "already" in r.text
+    assert cmd.set_mode(4, 2).accepted
+    veh.run(0.1)
+    assert veh.traj is traj and not any(o.trajectory_changed for o in veh.outputs[-50:])
+    assert veh.run(10.0, until=lambda v: cmd.snapshot().mode_name == "AUTO.LOITER")
+    assert abs(veh.p[2] - 3.0) < 0.1
+    s = cmd.snapshot()
+    assert s.landed_state == cm.LANDED_IN_AIR and s.custom_mode == custom_mode(4, 3)
+    assert s.base_mode == 1 | 4 | 8 | 16 | 128 and s.system_status == cm.MAV_STATE_ACTIVE
+    assert cmd.takeoff(4.0).result == TEMPORARILY_REJECTED  # already flying
+
+
+def test_disarm_in_air_is_denied_unless_forced():
+    cmd, veh = _flying()
+    r = cmd.arm(False)
+    assert r.result == DENIED and "not landed" in r.text
+    assert cmd.snapshot().armed
+    assert cmd.arm(False, force=True).accepted
+    veh.run(0.01)
+    assert not cmd.snapshot().armed and not veh.outputs[-1].armed
+
+
+def test_land_disarms_on_the_ground_and_duplicates_do_not_restart():
+    cmd, veh = _flying()
+    assert cmd.land().accepted
+    veh.run(1.0)
+    traj = veh.traj
+    assert cmd.land().accepted and cmd.set_mode(4, 6).accepted
+    veh.run(0.1)
+    assert veh.traj is traj
+    assert cmd.snapshot().landed_state == cm.LANDED_LANDING
+    assert veh.run(10.0, until=lambda v: not cmd.snapshot().armed)
+    s = cmd.snapshot()
+    assert s.landed_state == cm.LANDED_ON_GROUND and s.system_status == cm.MAV_STATE_STANDBY
+    assert veh.p[2] == 0.0
+    texts = [x.text for x in cmd.pop_texts()]
+    assert "Landing detected" in texts and "Disarmed by landing" in texts
+    veh.run(0.1)
+    assert isinstance(veh.traj, Hover) and not veh.outputs[-1].armed
+
+
+def test_rtl_climbs_returns_lands_and_disarms():
+    cmd, veh = _flying(alt=2.0)
+    assert cmd.reposition([4.0, 3.0, 2.0], speed=2.0).accepted
+    assert veh.run(10.0, until=lambda v: np.linalg.norm(v.p - [4.0, 3.0, 2.0]) < 1e-3)
+    assert cmd.rtl().accepted
+    z_max = [0.0]
+
+    def done(v):
+        z_max[0] = max(z_max[0], v.p[2])
+        return not cmd.snapshot().armed
+    assert veh.run(40.0, until=done)
+    assert z_max[0] == pytest.approx(PARAMS.commander.rtl_return_alt, abs=1e-3)
+    np.testing.assert_allclose(veh.p, [0.0, 0.0, 0.0], atol=1e-6)
+    assert cmd.rtl().result == TEMPORARILY_REJECTED  # not armed
+
+
+def test_orbit_refusals_and_acceptance():
+    cmd, veh = _flying()
+    cp = PARAMS.commander
+    r = cmd.orbit([0.0, 0.0, 2.0], cp.mc_orbit_rad_max + 1.0, 1.0)
+    assert r.result == DENIED and "MC_ORBIT_RAD_MAX" in r.text
+    assert cmd.orbit([0.0, 0.0, 2.0], 0.5, 1.0).result == DENIED  # below PX4's 1 m
+    r = cmd.orbit([0.0, 0.0, 2.0], 2.0, cp.mpc_xy_vel_max + 1.0)
+    assert r.result == DENIED and "MPC_XY_VEL_MAX" in r.text
+    r = cmd.orbit([0.0, 0.0, 2.0], 1.0, 2.0)  # 4 m/s^2 centripetal
+    assert r.result == DENIED and "centripetal" in r.text
+    r = cmd.orbit([0.0, 0.0, 2.0], float("nan"), 1.0)
+    assert r.result == DENIED and "NaN" in r.text
+    assert cmd.snapshot().mode_name == "AUTO.LOITER"
+    assert cmd.orbit([2.0, 0.0, float("nan")], 2.0, 1.5).accepted  # NaN altitude: current
+    s = cmd.snapshot()
+    assert s.mode_name == "ORBIT" and s.custom_mode == custom_mode(3, 1)
+    np.testing.assert_allclose(s.orbit[0], [2.0, 0.0, 2.0])
+    veh.run(8.0)
+    assert np.linalg.norm(veh.p[:2] - [2.0, 0.0]) == pytest.approx(2.0, abs=1e-6)
+    assert np.linalg.norm(veh.v) == pytest.approx(1.5, abs=1e-6)
+    r_vec = veh.p[:2] - [2.0, 0.0]
+    assert r_vec[0] * veh.v[1] - r_vec[1] * veh.v[0] < 0  # positive radius: clockwise
+    traj = veh.traj
+    assert cmd.orbit([2.0, 0.0, 2.0], float("nan"), float("nan")).accepted  # same orbit
+    veh.run(0.1)
+    assert veh.traj is traj
+
+
+def test_orbit_and_reposition_need_the_air():
+    cmd = _commander()
+    veh = KinematicVehicle(cmd)
+    veh.run(0.02)
+    cmd.arm(True)
+    assert cmd.orbit([0.0, 0.0, 2.0], 2.0, 1.0).result == TEMPORARILY_REJECTED
+    assert cmd.reposition([1.0, 0.0, 2.0]).result == TEMPORARILY_REJECTED
+    assert cmd.rtl().result == TEMPORARILY_REJECTED
+
+
+def test_change_speed_and_reposition():
+    cmd, veh = _flying()
+    cp = PARAMS.commander
+    r = cmd.change_speed(cp.mpc_xy_vel_max + 0.5)
+    assert r.result == DENIED and "MPC_XY_VEL_MAX" in r.text
+    assert cmd.change_speed(float("nan")).result == DENIED
+    assert cmd.change_speed(0.0).result == DENIED
+    assert cmd.change_speed(-1.0).accepted  # no change
+    assert cmd.snapshot().cruise_speed == cp.mpc_xy_cruise
+    assert cmd.change_speed(1.0).accepted and cmd.snapshot().cruise_speed == 1.0
+    assert cmd.reposition([3.0, 0.0, float("nan")]).accepted
+    veh.run(0.5)
+    speeds = []
+    veh.run(6.0, until=lambda v: speeds.append(np.linalg.norm(v.v)) and False)
+    assert max(speeds) == pytest.approx(1.0, abs=1e-6)
+    np.testing.assert_allclose(veh.p, [3.0, 0.0, 2.0], atol=1e-6)
+    assert cmd.snapshot().mode_name == "AUTO.LOITER"
+    assert cmd.change_speed(-2.0).accepted
+    assert cmd.snapshot().cruise_speed == cp.mpc_xy_cruise
+    assert cmd.reposition([0.0, 0.0, 2.0], speed=cp.mpc_xy_vel_max * 2).result == DENIED
+    assert cmd.reposition([0.0, 0.0, -1.0]).result == DENIED
+
+
+def test_mode_refusals():
+    cmd, veh = _flying()
+    cmd.pop_texts()
+    r = cmd.set_mode(cm.MAIN_OFFBOARD, 0)
+    assert r.result == DENIED and "setpoint" in r.text
+    r = cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_MISSION)
+    assert r.result == DENIED and "no mission" in r.text
+    cmd.set_mission(["item"])
+    r = cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_MISSION)
+    assert r.result == UNSUPPORTED and "mission execution not implemented" in r.text
+    assert cmd.mission_start().result == UNSUPPORTED
+    for main, sub in ((cm.MAIN_MANUAL, 0), (cm.MAIN_ACRO, 0), (cm.MAIN_STABILIZED, 0),
+                      (cm.MAIN_ALTCTL, 0), (9, 0), (4, 9), (4, cm.SUB_AUTO_READY)):
+        assert cmd.set_mode(main, sub).result == UNSUPPORTED, (main, sub)
+    assert cmd.set_mode(float("nan"), 0).result == DENIED
+    assert cmd.set_mode(cm.MAIN_POSCTL, cm.SUB_POSCTL_ORBIT).result == DENIED  # needs DO_ORBIT
+    assert cmd.snapshot().mode_name == "AUTO.LOITER"  # all refused: unchanged
+    texts = cmd.pop_texts()
+    assert len(texts) >= 12 and all(x.severity in (2, 4) for x in texts)
+    assert cmd.set_mode(cm.MAIN_POSCTL, 0).accepted
+    assert cmd.snapshot().mode_name == "POSCTL"
+
+
+def test_offboard_follows_setpoints_and_falls_back_to_hold():
+    cmd, veh = _flying()
+    cmd.offboard_setpoint(veh.t, [0.0, 0.0, 2.0], yaw=0.0)
+    assert cmd.set_mode(cm.MAIN_OFFBOARD, 0).accepted
+    assert cmd.snapshot().offboard_stream
+
+    def stream(v):  # 20 Hz, a point 2 m away
+        if round(v.t / DT) % 25 == 0:
+            cmd.offboard_setpoint(v.t, [2.0, 1.0, 2.5])
+        return False
+    veh.run(5.0, until=stream)
+    assert cmd.snapshot().mode_name == "OFFBOARD"
+    np.testing.assert_allclose(veh.p, [2.0, 1.0, 2.5], atol=1e-6)
+    n_changes = sum(o.trajectory_changed for o in veh.outputs[-2000:])
+    assert n_changes <= 2  # an unchanged setpoint is not re-planned
+    # velocity setpoints: constant velocity after the transition
+    veh.run(2.0, until=lambda v: cmd.offboard_setpoint(v.t, None, [0.5, 0.0, 0.0]) and False)
+    np.testing.assert_allclose(veh.v, [0.5, 0.0, 0.0], atol=1e-6)
+    # the stream stops: after COM_OF_LOSS_T position hold, failsafe reported
+    t_stop = veh.t
+    assert veh.run(3.0, until=lambda v: cmd.snapshot().mode_name == "POSCTL")
+    assert veh.t - t_stop == pytest.approx(PARAMS.commander.com_of_loss_t, abs=0.01)
+    s = cmd.snapshot()
+    assert s.failsafe and s.system_status == cm.MAV_STATE_CRITICAL
+    veh.run(2.0)
+    np.testing.assert_allclose(veh.v, 0.0, atol=1e-9)
+    assert any("Offboard" in x.text for x in cmd.pop_texts())
+    assert cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_LOITER).accepted
+    assert not cmd.snapshot().failsafe
+
+
+def test_gcs_link_loss_is_reported():
+    cmd = _commander()
+    veh = KinematicVehicle(cmd)
+    cmd.gcs_heartbeat(0.0)
+    veh.run(PARAMS.commander.com_dl_loss_t + 0.1)
+    assert cmd.snapshot().gcs_lost
+    cmd.gcs_heartbeat(veh.t)
+    assert not cmd.snapshot().gcs_lost
+    texts = [x.text for x in cmd.pop_texts()]
+    assert "Connection to ground station lost" in texts
+
+
+def test_requests_from_another_thread_while_updating():
+    cmd, veh = _flying()
+    stop = threading.Event()
+    results = []
+
+    def gcs():
+        k = 0
+        while not stop.is_set():
+            results.append(cmd.reposition([0.1 * (k % 5), 0.0, 2.0]).result)
+            cmd.snapshot()
+            cmd.pop_texts()
+            k += 1
+            time.sleep(1e-4)
+    th = threading.Thread(target=gcs)
+    th.start()
+    try:
+        veh.run(0.5)
+    finally:
+        stop.set()
+        th.join()
+    assert results and set(results) == {MAV_RESULT_ACCEPTED}
+    assert np.all(np.isfinite(veh.p))
+
+
+# -- the real closed loop -----------------------------------------------------------
+
+
+def test_closed_loop_takeoff_orbit_land():
+    from flightstack.control.registry import make_controller
+    from sitl.airframe import load_airframe
+    from sitl.config import load_sim_params
+    from sitl.scenario import Scenario
+    from sitl.sim import Simulation
+
+    sp = load_sim_params()
+    sim = Simulation(load_airframe(), sp, Scenario.from_defaults("idle", sp.scenario,
+                                                                 payload=None, seed=3))
+    cmd = Commander(PARAMS.commander, PARAMS.vehicle, np.zeros(3))
+    ctrl = make_controller("dca", PARAMS, Hover(np.zeros(3)))
+    ctrl.prepare(0.0)
+    log = []  # (t, true p, reference p)
+    state = {"armed": False}
+
+    def fly(duration, until=None):
+        for _ in range(round(duration * sp.physics.sample_rate_hz)):
+            s = sim.sample()
+            meas = Measurement(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B)
+            out = cmd.update(s.t, meas)
+            if out.trajectory_changed:
+                ctrl.set_trajectory(out.trajectory)
+            if out.armed:
+                if not state["armed"]:  # fresh adaptive states at arming
+                    ctrl.reset()
+                    ctrl.prepare(s.t)
+                u, st = ctrl.step(meas)
+                log.append((s.t, *sim.truth().p_W, *st.p_ref_W))
+            else:
+                u = np.zeros(4)  # disarmed: rotors off
+            state["armed"] = out.armed
+            sim.advance(u)
+            if until is not None and until():
+                return True
+        return until is None
+
+    fly(0.2)
+    assert cmd.takeoff(2.0).result == DENIED  # disarmed
+    assert cmd.arm(True).accepted
+    fly(0.3)
+    assert cmd.takeoff(2.0).accepted
+    assert fly(6.0, until=lambda: cmd.snapshot().mode_name == "AUTO.LOITER")
+    fly(0.5)
+    assert abs(sim.truth().p_W[2] - 2.0) < 0.05
+    assert cmd.orbit([2.0, 0.0, 2.0], 2.0, 1.5).accepted
+    t_orbit = sim.t
+    fly(6.0)
+    assert cmd.land().accepted
+    t_land = sim.t
+    assert fly(8.0, until=lambda: not cmd.snapshot().armed)
+    fly(0.2)
+    s = cmd.snapshot()
+    assert not s.armed and s.landed_state == cm.LANDED_ON_GROUND
+    assert sim.on_ground and np.linalg.norm(sim.truth().v_W) < 0.05
+    L = np.array(log)
+    err = np.linalg.norm(L[:, 1:4] - L[:, 4:7], axis=1)
+    orbiting = (L[:, 0] > t_orbit + 2.0) & (L[:, 0] < t_land)  # after the speed ramp
+    speed_ref = np.linalg.norm(np.diff(L[orbiting, 4:7], axis=0), axis=1) / 0.002
+    assert np.median(speed_ref) == pytest.approx(1.5, abs=0.01)
+    assert err[orbiting].max() < 0.10
+    assert err[L[:, 0] < t_land].max() < 0.10  # take-off and hover too
+    assert len(sim.touchdowns) == 1 and sim.touchdowns[0][1] < 0.8  # at MPC_LAND_SPEED
