@@ -35,6 +35,7 @@ from protocols import zenoh_link as zl
 log = logging.getLogger("flightstack")
 
 EXIT_SIM_LOST = 3
+LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 AUTOPILOT_COMPONENT = 1
 
 
@@ -68,10 +69,16 @@ class FlightNode:
         zenoh_config=None,
         armed: bool = True,
         connect_timeout_s: float | None = None,
+        commander=None,
     ):
         self.params = params
         self.controller = make_controller(controller, params, trajectory)
         self.controller.prepare(0.0)
+        # With a commander (ground-station flight) it decides the trajectory and the
+        # arming state each sample; without one the node flies `trajectory`, armed.
+        self.commander = commander
+        self._was_armed = False
+        self._latest: Measurement | None = None  # for telemetry (read by the GCS thread)
         self.sysid = sysid
         self.sim_addr = sim_addr
         self.zenoh_config = zenoh_config
@@ -128,10 +135,22 @@ class FlightNode:
         self._last_t = t
         meas = Measurement(t, od.p_W, od.q_WB, od.v_W, od.omega_B)
         t0 = time.perf_counter()
+        armed = self.armed
+        if self.commander is not None:
+            out = self.commander.update(t, meas)
+            armed = out.armed
+            if out.trajectory_changed:
+                self.controller.set_trajectory(out.trajectory)
+            if armed and not self._was_armed:  # fresh adaptive states for this flight
+                self.controller.reset()
+                self.controller.prepare(t)
+            self._was_armed = armed
+            self.controller.set_landed(out.landed_state == LANDED_ON_GROUND or not armed)
         u_N, st = self.controller.step(meas)
         dt = time.perf_counter() - t0
+        self._latest = meas
         reply = self.link.encode(
-            mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, self.armed, lockstep=True))
+            mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
         conn.sendall(reply)
         self.stats.samples += 1
         self.stats.step_s_max = max(self.stats.step_s_max, dt)
@@ -201,6 +220,10 @@ class FlightNode:
                 self._pub.undeclare()
             if session is not None:
                 session.close()
+
+    def latest(self) -> Measurement | None:
+        """The newest measurement (telemetry source for the ground-station links)."""
+        return self._latest
 
     def summary_json(self) -> str:
         return json.dumps(self.stats.as_dict())
