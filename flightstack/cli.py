@@ -32,6 +32,14 @@ def _point3(text: str) -> tuple[float, float, float]:
     return tuple(finite_float(x) for x in parts)
 
 
+def _port(text: str) -> int:
+    import argparse
+
+    if not text.isdigit() or not 0 < int(text) < 65536:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}")
+    return int(text)
+
+
 def _sim_addr(text: str) -> tuple[str, int]:
     import argparse
 
@@ -77,9 +85,42 @@ def _start(args) -> int:
         except (ValueError, OSError) as exc:
             fail("flightstack start", f"zenoh: {exc}")
     sim_addr = args.sim or ("127.0.0.1", 4560 + args.instance)
-    node = FlightNode(params, args.controller, traj, sysid=1 + args.instance, sim_addr=sim_addr,
-                      zenoh_config=zcfg, armed=args.scenario is not None)
-    return run_until_signalled(node, args.stats_json)
+    sysid = 1 + args.instance
+    if args.scenario is not None:  # fly the paper's scenario on its own, armed
+        node = FlightNode(params, args.controller, traj, sysid=sysid, sim_addr=sim_addr,
+                          zenoh_config=zcfg, armed=True)
+        return run_until_signalled(node, args.stats_json)
+
+    # A vehicle for ground stations: disarmed on the ground until commanded.
+    from protocols.frames import Home
+
+    from .commander import Commander
+    from .gcs import GcsLinks
+    from .param_store import ParamStore
+
+    home = Home(*args.home)
+    commander = Commander(params.commander, params.vehicle, home_W=np.zeros(3))
+    store = ParamStore(params)
+    node = FlightNode(params, args.controller, Hover(np.zeros(3)), sysid=sysid,
+                      sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander)
+    i = args.instance
+    gcs_remote = ("127.0.0.1", args.gcs_port or 14550 + i)
+    api_remote = ("127.0.0.1", args.api_port or 14540 + i)
+    try:
+        gcs = GcsLinks(sysid, commander, store, node.latest, gcs_remote=gcs_remote,
+                       gcs_local_port=args.gcs_local_port or 18570 + i, api_remote=api_remote,
+                       api_local_port=args.api_local_port or 14580 + i, home=home,
+                       on_params=lambda p: commander.set_params(p.commander))
+        gcs.start()
+    except OSError as exc:
+        fail("flightstack start", f"ground-station links: {exc}")
+    logging.getLogger("flightstack").info(
+        "GCS link udp:127.0.0.1:%d -> %d, API link udp:127.0.0.1:%d -> %d, system id %d",
+        gcs.gcs_port, gcs_remote[1], gcs.api_port, api_remote[1], sysid)
+    try:
+        return run_until_signalled(node, args.stats_json)
+    finally:
+        gcs.stop()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,11 +136,22 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--sim", type=_sim_addr, default=None, metavar="tcp:HOST:PORT",
                     help="simulator HIL address (default tcp:127.0.0.1:4560+I)")
     st.add_argument("--scenario", choices=("static", "dynamic"), default=None,
-                    help="fly the paper's scenario on its own, armed from the start")
+                    help="fly the paper's scenario on its own, armed from the start "
+                         "(without it: a vehicle for ground stations, disarmed)")
     st.add_argument("--hover-at", type=_point3, default=(0.0, 0.0, 2.0), metavar="X,Y,Z",
                     help="hover point, or the circle centre (default 0,0,2)")
     st.add_argument("--circle-radius", type=positive_float, default=2.0, metavar="M")
     st.add_argument("--circle-speed", type=positive_float, default=1.5, metavar="M_S")
+    st.add_argument("--gcs-port", type=_port, default=None, metavar="PORT",
+                    help="ground station's UDP port (default 14550+I)")
+    st.add_argument("--api-port", type=_port, default=None, metavar="PORT",
+                    help="API client's UDP port, MAVSDK and scripts (default 14540+I)")
+    st.add_argument("--gcs-local-port", type=_port, default=None, metavar="PORT",
+                    help="vehicle's own GCS-link port (default 18570+I)")
+    st.add_argument("--api-local-port", type=_port, default=None, metavar="PORT",
+                    help="vehicle's own API-link port (default 14580+I)")
+    st.add_argument("--home", type=_point3, default=(47.397742, 8.545594, 488.0),
+                    metavar="LAT,LON,ALT", help="home position (default PX4 SITL's)")
     st.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT")
     st.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT")
     st.add_argument("--zenoh-config", default=None, metavar="FILE")
