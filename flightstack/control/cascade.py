@@ -61,8 +61,12 @@ class NmpcOuterLoop:
         # would take ~3.5 ms, past the 2 ms inner period).
         self.trajectory = trajectory
 
+    def set_landed(self, landed: bool) -> None:
+        self._landed = bool(landed)  # the subclass holds its adaptive states while set
+
     def reset(self) -> None:
         self.nmpc.reset()
+        self._landed = False
         self._k_last_nmpc: int | None = None
         self._T_d = self.vehicle.mass_kg * self.vehicle.g_m_s2
         self._omega_d = np.zeros(3)
@@ -144,10 +148,6 @@ class DcaCascade(NmpcOuterLoop):
         super().reset()
         self.thrust.reset()
         self.rate.reset()
-        self._landed = False
-
-    def set_landed(self, landed: bool) -> None:
-        self._landed = bool(landed)
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
         ran = self._outer(meas)

@@ -221,10 +221,6 @@ class L1Nmpc(NmpcOuterLoop):
     def reset(self) -> None:
         super().reset()
         self.l1.reset()
-        self._landed = False
-
-    def set_landed(self, landed: bool) -> None:
-        self._landed = bool(landed)
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
         ran = self._outer(meas)
