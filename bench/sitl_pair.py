@@ -8,9 +8,10 @@ Both processes get free loopback ports (HIL TCP, zenoh). Truth and the
 controller's status are read from zenoh; MAE_v and MAE_p are computed on the
 true state against the reference the controller flew (eqs. 26-27), as the
 in-process closed loop does. ``realtime_factor`` is sim seconds per wall
-second; ``late_sample_rate`` and the flight stack's ``nmpc_deadline_misses``
-(samples with an NMPC solve whose step overran the 2 ms inner period) come
-from the processes' own summaries.
+second; ``late_sample_rate`` (samples whose command had not arrived when the
+next one was due) and the flight stack's ``nmpc_deadline_misses`` (NMPC
+solves longer than the NMPC period, 10 ms) and ``deadline_misses`` (steps
+longer than the 2 ms inner period) come from the processes' own summaries.
 """
 
 from __future__ import annotations
@@ -259,6 +260,8 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
             "late_samples": sim_stats.get("late_samples"),
             "nmpc_deadline_misses": fs_stats.get("nmpc_deadline_misses"),
             "deadline_misses": fs_stats.get("deadline_misses"),
+            "nmpc_over_inner_period": fs_stats.get("nmpc_over_inner_period"),
+            "nmpc_solve_s_max": fs_stats.get("nmpc_solve_s_max"),
             "step_s_max": fs_stats.get("step_s_max"),
             "truth_msgs": len(rec.truth), "status_msgs": len(rec.status),
             "truth_gaps": rec.truth_gaps, "status_gaps": rec.status_gaps,

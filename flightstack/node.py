@@ -43,8 +43,14 @@ AUTOPILOT_COMPONENT = 1
 class NodeStats:
     samples: int = 0
     nmpc_runs: int = 0
-    deadline_misses: int = 0  # samples whose step took longer than the inner period
-    nmpc_deadline_misses: int = 0  # of those, samples where the NMPC ran
+    # Deadlines are each loop's own period, as for a PX4 module: a sample whose
+    # step (MRACs + allocation, and the NMPC when due) overran the inner period
+    # answered late (the simulator counts the late samples it held a command
+    # for); an NMPC solve that overran the NMPC period missed its deadline.
+    deadline_misses: int = 0  # steps longer than 1 / inner_rate (2 ms)
+    nmpc_over_inner_period: int = 0  # of those, steps where the NMPC ran
+    nmpc_deadline_misses: int = 0  # NMPC solves longer than 1 / nmpc_rate (10 ms)
+    nmpc_solve_s_max: float = 0.0
     bad_messages: int = 0
     resets: int = 0
     step_s_max: float = 0.0
@@ -86,6 +92,7 @@ class FlightNode:
         self.connect_timeout_s = connect_timeout_s
         self.f_max = params.vehicle.f_max_N
         self.inner_period_s = 1.0 / params.cascade.inner_rate_hz
+        self.nmpc_period_s = 1.0 / params.cascade.nmpc_rate_hz
         self.stats = NodeStats()
         self.stop = threading.Event()
         # The controller needs only ODOMETRY; the IMU and the ground truth are checked
@@ -157,10 +164,13 @@ class FlightNode:
         self.stats.step_s_total += dt
         if st.nmpc_ran:
             self.stats.nmpc_runs += 1
+            self.stats.nmpc_solve_s_max = max(self.stats.nmpc_solve_s_max, st.nmpc_solve_s)
+            if st.nmpc_solve_s > self.nmpc_period_s:
+                self.stats.nmpc_deadline_misses += 1
         if dt > self.inner_period_s:
             self.stats.deadline_misses += 1
             if st.nmpc_ran:
-                self.stats.nmpc_deadline_misses += 1
+                self.stats.nmpc_over_inner_period += 1
         if self._pub is not None:
             # The prediction (21 x 13) only with the sample that computed it.
             rec = st if st.nmpc_ran else dataclasses.replace(st, x_pred=None)
