@@ -19,9 +19,27 @@ Modes, PX4 numbering (custom_mode = main << 16 | sub << 24):
 * OFFBOARD (6.0): follow a position / velocity setpoint stream
   (:meth:`offboard_setpoint`); refused without a stream, left for position hold
   when no setpoint came for COM_OF_LOSS_T (PX4's COM_OBL_RC_ACT 0).
-* AUTO.MISSION (4.4): refused: without a mission (DENIED), and with one
-  (UNSUPPORTED: mission execution is not implemented yet; :meth:`set_mission`
-  only stores the items).
+* AUTO.MISSION (4.4): run the :class:`MissionItem` list of :meth:`set_mission`
+  (see "Missions" below); refused without a mission or disarmed (DENIED).
+
+Missions: the items run in order from the current one (:meth:`set_mission_current`;
+a finished mission starts again at 0). TAKEOFF climbs vertically to its altitude
+(from the ground when landed; in the air it climbs if lower, else is done at once);
+WAYPOINT flies there at the cruise speed and holds param1 s; LOITER_TIME flies to
+its point (NaN: here) and hovers param1 s (NAV_DELAY, as MAVSDK's Mission plugin sends
+for a loiter time: hovers param1 s where it is); LOITER_TURNS flies to the nearest point
+of the circle (|param3| m about its point, param3 > 0 clockwise seen from above)
+and flies param1 turns at the cruise speed (limited to MPC_ACC_HOR centripetal),
+coming to rest on it (trajectory.OrbitTurns); DO_CHANGE_SPEED sets the cruise
+speed (param2; -1 unchanged, -2 MPC_XY_CRUISE) at once; LAND flies above its
+point (NaN: here) and lands as :meth:`land` (disarms on the landing); RTL is
+:meth:`rtl`. The first item starts from a brake to rest from the measured state
+(as every other mode); each next one starts where the previous one's reference
+came to rest (its reference is continuous up to jerk). An item is reached when its
+reference has ended (plus its hold time) and the vehicle is within
+MISSION_ACC_RAD_M of the end point; :meth:`mission_progress` gives the current
+item and the reached ones (MISSION_CURRENT / MISSION_ITEM_REACHED). After the
+last item: AUTO.LOITER at the end point (unless it landed or returned).
 
 Every new trajectory starts at the measured position and velocity, with the
 acceleration and jerk of the reference it replaces (trajectory.Transition
@@ -49,6 +67,7 @@ from flightstack.trajectory import (
     Land,
     Move,
     Orbit,
+    OrbitTurns,
     Sequence,
     Takeoff,
     Transition,
@@ -88,6 +107,15 @@ ORBIT_DEFAULT_SPEED_M_S = 1.0  # PX4 FlightTaskOrbit's default speed
 BRAKE_T_MIN_S = 0.5  # shortest brake-to-rest transition
 OFFBOARD_T_MIN_S = 0.5  # shortest transition to a new offboard setpoint
 TEXTS_MAX = 64
+MISSION_ACC_RAD_M = 0.3  # a mission item is reached within this of its end point
+
+# MAV_CMD of the mission items run here
+CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TURNS, CMD_NAV_LOITER_TIME = 16, 18, 19
+CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_CHANGE_SPEED = 20, 21, 22, 178
+CMD_NAV_DELAY = 93
+MISSION_COMMANDS = (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TURNS, CMD_NAV_LOITER_TIME,
+                    CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_CHANGE_SPEED,
+                    CMD_NAV_DELAY)
 
 MODE_NAMES = {
     (MAIN_POSCTL, SUB_POSCTL_POSCTL): "POSCTL", (MAIN_POSCTL, SUB_POSCTL_ORBIT): "ORBIT",
@@ -128,6 +156,33 @@ class CommandResult:
     @property
     def accepted(self) -> bool:
         return self.result == MAV_RESULT_ACCEPTED
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One validated mission item (flightstack.gcs makes them from MISSION_ITEM_INT).
+
+    command: MAV_CMD (:data:`MISSION_COMMANDS`); params: param1..4 as sent;
+    p_W: the item's point in the local ENU frame (m; NaN entries: the current
+    coordinate), None for items without one (DO_CHANGE_SPEED, RTL).
+    """
+
+    seq: int
+    command: int
+    params: tuple = (0.0, 0.0, 0.0, 0.0)
+    p_W: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class MissionProgress:
+    """Mission state for MISSION_CURRENT / MISSION_ITEM_REACHED."""
+
+    current: int  # seq of the current (or next) item
+    count: int
+    reached: tuple  # seqs reached in this run, in order
+    run: int  # incremented at every (re)start
+    active: bool  # AUTO.MISSION is executing
+    finished: bool  # the last item was reached
 
 
 @dataclass(frozen=True)
@@ -206,6 +261,15 @@ class Commander:
         self._gcs_t: float | None = None
         self._gcs_lost = False
         self._mission: list = []
+        self._mis_cur = 0  # index of the current mission item
+        self._mis_reached: list[int] = []
+        self._mis_run = 0
+        self._mis_finished = False
+        self._mis_started = False  # the current item's plan was queued
+        self._mis_continue = False  # start the next item where the reference rests
+        self._mis_seg_end: float | None = None  # set by the item's plan: reference end time
+        self._mis_target: np.ndarray | None = None  # ... and its end point
+        self._mis_hold = 0.0
         self._texts: deque[StatusText] = deque(maxlen=TEXTS_MAX)
 
     # -- configuration -------------------------------------------------------
@@ -222,10 +286,45 @@ class Commander:
         return CommandResult(MAV_RESULT_ACCEPTED)
 
     def set_mission(self, items) -> CommandResult:
-        """Store the mission items (a list); an empty list clears the mission."""
+        """Store the mission items (a list of :class:`MissionItem`); an empty list clears
+        the mission. A mission being flown is left for AUTO.LOITER (hold)."""
+        items = list(items)
+        for k, it in enumerate(items):
+            if not isinstance(it, MissionItem) or it.command not in MISSION_COMMANDS:
+                return CommandResult(DENIED, f"Mission refused: item {k} ({it!r:.40}) is not "
+                                             "a supported mission item")
         with self._lock:
-            self._mission = list(items)
+            if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
+                self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
+                self._say(SEVERITY_WARNING, "Mission replaced: holding")
+            self._mission = items
+            self._mis_cur = 0
+            self._mis_reached = []
+            self._mis_finished = False
+            self._mis_started = False
         return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        """MISSION_SET_CURRENT: continue (or start) the mission at item seq."""
+        with self._lock:
+            if not 0 <= int(seq) < len(self._mission):
+                return self._deny(DENIED, f"Mission: no item {seq} (count "
+                                          f"{len(self._mission)})")
+            self._mis_cur = int(seq)
+            self._mis_finished = False
+            self._mis_started = False
+            if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
+                self._mis_continue = False
+                self._mis_step(self._t if self._t is not None else 0.0)
+            return self._ok()
+
+    def mission_progress(self) -> MissionProgress:
+        with self._lock:
+            return MissionProgress(
+                current=min(self._mis_cur, max(len(self._mission) - 1, 0)),
+                count=len(self._mission), reached=tuple(self._mis_reached), run=self._mis_run,
+                active=(self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION) and self._armed,
+                finished=self._mis_finished)
 
     def gcs_heartbeat(self, t: float) -> None:
         """A HEARTBEAT from the ground station at time t (the commander's time base)."""
@@ -502,7 +601,183 @@ class Commander:
     def _mission_locked(self) -> CommandResult:
         if not self._mission:
             return self._deny(DENIED, "Mission denied: no mission loaded")
-        return self._deny(UNSUPPORTED, "Mission denied: mission execution not implemented")
+        if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
+            return self._ok("mission already running")
+        if not self._armed:
+            return self._deny(DENIED, "Mission denied: not armed")
+        if self._mis_finished or self._mis_cur >= len(self._mission):
+            self._mis_cur = 0
+        if self._landed == LANDED_ON_GROUND:
+            nav = [it for it in self._mission[self._mis_cur:]
+                   if it.command != CMD_DO_CHANGE_SPEED]
+            if not nav or nav[0].command != CMD_NAV_TAKEOFF:
+                return self._deny(DENIED, "Mission denied: landed, and the mission does not "
+                                          "go on with a takeoff")
+        self._set_mode(MAIN_AUTO, SUB_AUTO_MISSION)
+        self._mis_run += 1
+        self._mis_reached = []
+        self._mis_finished = False
+        self._mis_started = False
+        self._mis_continue = False
+        self._say(SEVERITY_INFO, f"Mission started at item {self._mis_cur}")
+        self._mis_step(self._t if self._t is not None else 0.0)
+        return self._ok()
+
+    # -- mission execution (lock held) ----------------------------------------------
+    def _mis_step(self, t: float) -> None:
+        """Start the current item, or move on when it is reached (AUTO.MISSION, armed)."""
+        for _ in range(len(self._mission) + 1):
+            if self._mis_cur >= len(self._mission):
+                return
+            if not self._mis_started:
+                self._mis_started = True
+                self._mis_seg_end = None
+                self._mis_target = None
+                if not self._mis_begin(self._mission[self._mis_cur]):
+                    return  # mode left (RTL) or waiting for the plan
+            if not self._mis_item_done(t):
+                return
+            self._mis_item_reached()
+
+    def _mis_item_done(self, t: float) -> bool:
+        if self._mis_seg_end is None or t < self._mis_seg_end + self._mis_hold:
+            return False
+        if self._mis_target is None or self._p is None:
+            return True
+        return float(np.linalg.norm(self._p - self._mis_target)) < MISSION_ACC_RAD_M
+
+    def _mis_item_reached(self) -> None:
+        it = self._mission[self._mis_cur]
+        self._mis_reached.append(it.seq)
+        self._mis_started = False
+        self._mis_continue = True
+        self._mis_cur += 1
+        if self._mis_cur >= len(self._mission):
+            self._mis_finished = True
+            if it.command in (CMD_NAV_LAND, CMD_NAV_RETURN_TO_LAUNCH):
+                self._say(SEVERITY_INFO, "Mission finished")
+                return
+            self._mis_cur = len(self._mission) - 1
+            if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
+                self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER)  # the reference holds its end point
+            self._say(SEVERITY_INFO, "Mission finished: holding")
+
+    def _mis_point(self, it: MissionItem, here) -> np.ndarray:
+        p = np.asarray(it.p_W if it.p_W is not None else [np.nan] * 3, dtype=float).reshape(3)
+        return np.where(np.isnan(p), np.asarray(here, dtype=float), p)
+
+    def _mis_plan(self, make_next, timed: bool = True):
+        """A plan starting where the previous item's reference rests (else a brake to
+        rest from the measured state); make_next(t1, p1, yaw) -> (trajectory, end point).
+        timed: the item is reached at the trajectory's end (else by someone else)."""
+        cont = self._mis_continue
+
+        def start(t1, p1, yaw):
+            traj, end = make_next(t1, p1, yaw)
+            if timed:
+                self._mis_seg_end = float(getattr(traj, "t_end", t1))
+            self._mis_target = None if end is None else np.asarray(end, dtype=float)
+            return traj
+
+        def plan(t, p, v, a, j, yaw):
+            tr = self._traj
+            if cont and tr is not None:
+                pr_, vr, ar, _ = (np.asarray(x, dtype=float) for x in tr.state(t))
+                if (np.linalg.norm(vr) < 1e-6 and np.linalg.norm(ar) < 1e-6
+                        and np.linalg.norm(pr_ - p) < 1.0):
+                    return start(t, pr_, float(tr.heading(t)[0]))
+            br, t1, p1 = self._brake(t, p, v, a, j, yaw)
+            nxt = start(t1, p1, yaw)
+            return Sequence([(t, br), (t1, nxt)])
+        return plan
+
+    def _mis_move(self, p1, target, t1, yaw):
+        vmax, acc = self._line_limits(target - p1, self._cruise)
+        return Move(p1, target, t1, vmax, acc, yaw)
+
+    def _mis_begin(self, it: MissionItem) -> bool:
+        """Queue the item's plan; False when there is nothing more to do in this step."""
+        pr = self._params
+        cmd, prm = it.command, tuple(float(x) for x in it.params)
+        self._mis_hold = 0.0
+        if cmd == CMD_DO_CHANGE_SPEED:
+            s = prm[1]
+            if s == -2.0:
+                self._cruise_override = None
+            elif s > 0.0:
+                self._cruise_override = min(s, pr.mpc_xy_vel_max)
+            self._mis_seg_end = -math.inf  # done at once
+            return True
+        if cmd == CMD_NAV_RETURN_TO_LAUNCH:
+            self._mis_item_reached()
+            self._rtl_locked()
+            return False
+        if cmd == CMD_NAV_TAKEOFF:
+            z = float(self._mis_point(it, self._p)[2])
+            if self._landed == LANDED_ON_GROUND:
+                def takeoff(t, p, v, a, j, yaw):
+                    tk = Takeoff(p, z - p[2], t, pr.mpc_tko_speed, pr.mpc_acc_up_max, yaw)
+                    self._mis_seg_end, self._mis_target = tk.t_end, tk.p1_W.copy()
+                    return tk
+                self._landed = LANDED_TAKEOFF
+                self._pending = takeoff
+                self._say(SEVERITY_INFO, f"Mission takeoff to {z - self._home[2]:.1f} m "
+                                         "above home")
+                return True
+
+            def climb(t1, p1, yaw):
+                target = np.array([p1[0], p1[1], max(z, float(p1[2]))])
+                return self._mis_move(p1, target, t1, yaw), target
+            self._pending = self._mis_plan(climb)
+            return True
+        if cmd in (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TIME, CMD_NAV_DELAY):
+            self._mis_hold = max(0.0, prm[0])
+
+            def fly(t1, p1, yaw):
+                target = self._mis_point(it, p1)
+                return self._mis_move(p1, target, t1, yaw), target
+            self._pending = self._mis_plan(fly)
+            return True
+        if cmd == CMD_NAV_LOITER_TURNS:
+            turns, radius = prm[0], prm[2]
+            r = abs(radius)
+            speed = min(self._cruise, math.sqrt(pr.mpc_acc_hor * r))
+            if speed < self._cruise:
+                self._say(SEVERITY_WARNING, f"Mission circle: speed limited to {speed:.2f} m/s "
+                                            "(MPC_ACC_HOR)")
+            approach = self._cruise
+            acc = min(pr.mpc_acc_hor, pr.mpc_acc_down_max)
+
+            def circle(t1, p1, yaw):
+                c = self._mis_point(it, p1)
+                orb = OrbitTurns(c, r, speed, turns, t1, p1, yaw=yaw, ccw=radius < 0,
+                                 approach_speed=approach, accel=acc)
+                return orb, orb.p_end_W
+            self._pending = self._mis_plan(circle)
+            return True
+        if cmd == CMD_NAV_LAND:
+            ground = float(self._home[2])
+
+            def land(t1, p1, yaw):
+                target = self._mis_point(it, p1)
+                target[2] = p1[2]
+                pieces, t2 = [], t1
+                if np.linalg.norm(target[:2] - p1[:2]) > 1e-3:
+                    mv = self._mis_move(p1, target, t1, yaw)
+                    pieces.append((t1, mv))
+                    t2 = mv.t_end
+                else:
+                    target = np.asarray(p1, dtype=float).copy()
+                pieces.append((t2, Land(target, t2, pr.mpc_land_speed, ground,
+                                        pr.mpc_acc_down_max, yaw)))
+                self._land_t0 = t2
+                return Sequence(pieces), None
+            self._land_t0 = math.inf  # set by the plan
+            self._mis_seg_end = None
+            self._pending = self._mis_plan(land, timed=False)
+            self._say(SEVERITY_INFO, "Mission: landing")
+            return False  # reached on the landing (_landed_step)
+        return False  # pragma: no cover - validated in _mission_locked
 
     def reposition(self, p_W, speed: float | None = None) -> CommandResult:
         """DO_REPOSITION: fly to p_W (NaN entries: keep the current coordinate) and hold
@@ -645,6 +920,8 @@ class Commander:
                 self._failsafe = True
                 self._pending = self._hold_plan()
                 self._say(SEVERITY_CRITICAL, "Offboard setpoints lost: position hold")
+            if self._armed and (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
+                self._mis_step(t)
             if self._armed and self._pending is not None:
                 plan, self._pending = self._pending, None
                 self._assign(plan(t, *self._start_state(t)))
@@ -720,6 +997,10 @@ class Commander:
         landed_for = 0.0 if self._land_cond_since is None else t - self._land_cond_since
         detected = cond and landed_for >= self._params.lndmc_trig_time
         mode = (self._main, self._sub)
+        if mode == (MAIN_AUTO, SUB_AUTO_MISSION) and self._landed == LANDED_TAKEOFF:
+            if dz > IN_AIR_Z_M:  # a mission takeoff: in the air once clear of the ground
+                self._landed = LANDED_IN_AIR
+            return
         if mode == (MAIN_AUTO, SUB_AUTO_TAKEOFF):
             self._landed = LANDED_TAKEOFF
             tgt = self._takeoff_target
@@ -730,11 +1011,16 @@ class Commander:
                 self._landed = LANDED_IN_AIR
                 self._say(SEVERITY_INFO, "Takeoff complete: holding")
             return
-        landing = (mode in ((MAIN_AUTO, SUB_AUTO_LAND), (MAIN_AUTO, SUB_AUTO_RTL))
+        landing = (mode in ((MAIN_AUTO, SUB_AUTO_LAND), (MAIN_AUTO, SUB_AUTO_RTL),
+                            (MAIN_AUTO, SUB_AUTO_MISSION))
                    and self._land_t0 is not None and t >= self._land_t0)
         if landing:
             if detected:
                 self._say(SEVERITY_INFO, "Landing detected")
+                if (mode == (MAIN_AUTO, SUB_AUTO_MISSION)
+                        and self._mis_cur < len(self._mission)
+                        and self._mission[self._mis_cur].command == CMD_NAV_LAND):
+                    self._mis_item_reached()
                 self._disarm_locked("Disarmed by landing")
                 return
             if self._landed != LANDED_ON_GROUND or not cond:

@@ -124,6 +124,39 @@ STATUSTEXT (``commander.pop_texts()``: ``(severity, text)`` pairs or objects
 with ``.severity`` / ``.text``, polled every :data:`TEXT_POLL_S`; texts over
 50 bytes are sent in chunks with an id, MAVLink 2).
 
+Missions (MAVLink mission microservice, mission_type MISSION; FENCE and RALLY
+are answered MISSION_ACK MAV_MISSION_UNSUPPORTED). Upload: MISSION_COUNT ->
+MISSION_REQUEST_INT seq by seq (re-sent after :data:`MISSION_ITEM_TIMEOUT_S`,
+:data:`MISSION_RETRIES` times, then MISSION_ACK OPERATION_CANCELLED) ->
+MISSION_ITEM_INT (or the legacy float MISSION_ITEM) -> MISSION_ACK ACCEPTED once
+the last one is in; a new MISSION_COUNT restarts. Download: MISSION_REQUEST_LIST
+-> MISSION_COUNT, then MISSION_ITEM_INT / MISSION_ITEM for each MISSION_REQUEST_INT
+/ MISSION_REQUEST (the items exactly as uploaded). MISSION_CLEAR_ALL -> ACK;
+MISSION_SET_CURRENT -> ``commander.set_mission_current(seq)`` and MISSION_CURRENT.
+Every item is checked as it comes in; a refusal ends the upload with the fitting
+MISSION_ACK and leaves the stored mission unchanged: count over
+:data:`MISSION_MAX_ITEMS` NO_SPACE (count 0 clears); a seq other than the
+expected one INVALID_SEQUENCE (and the expected one is requested again; the
+upload goes on); a command other than NAV_WAYPOINT (param1 hold s >= 0),
+NAV_LOITER_TURNS (param1 turns > 0, param3 radius, |r| in [1 m, MC_ORBIT_RAD_MAX],
+> 0 clockwise), NAV_LOITER_TIME (param1 s >= 0), NAV_DELAY (param1 s >= 0, hover
+where it is; MAVSDK's Mission plugin sends it), NAV_RETURN_TO_LAUNCH, NAV_LAND,
+NAV_TAKEOFF and DO_CHANGE_SPEED (param1 0/1, param2 in (0, MPC_XY_VEL_MAX] or
+-1/-2) UNSUPPORTED; a frame other than GLOBAL(_INT) (altitude AMSL),
+GLOBAL_RELATIVE_ALT(_INT) (above home) and, for DO_CHANGE_SPEED, NAV_DELAY and RTL,
+MISSION
+UNSUPPORTED_FRAME; NaN or out-of-range params INVALID_PARAMn (latitude
+INVALID_PARAM5_X, longitude INVALID_PARAM6_Y, altitude NaN, below home or more
+than :data:`MISSION_ALT_MAX_M` above it INVALID_PARAM7), a point more than
+:data:`MISSION_DIST_MAX_M` from home INVALID. Latitude and longitude both 0 (or
+NaN / INT32_MAX) mean "the current position" (NaN in the ENU point). The
+accepted items go to ``commander.set_mission`` as
+:class:`flightstack.commander.MissionItem` (ENU points around ``home``, via
+:mod:`protocols.frames`); a refusal there is MISSION_ACK ERROR. Progress
+(``commander.mission_progress()``, when it has one): MISSION_CURRENT streamed
+(1 Hz on both links, and at once when the item changes) and MISSION_ITEM_REACHED
+once per reached item, on both links.
+
 The commander is called from this thread only (its methods are expected to
 return promptly). Nothing here converts a frame inline: world/body vectors
 and quaternions go through :mod:`protocols.frames`.
@@ -142,10 +175,13 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from protocols import frames
 from protocols import mavlink as mav
 from protocols.frames import PX4_HOME, Home
 
+from .commander import MissionItem
 from .param_store import ParamStore
 
 M = mav.mavlink
@@ -164,6 +200,12 @@ MAX_RATE_HZ = 500.0  # SET_MESSAGE_INTERVAL clamp
 RX_BURST = 64  # datagrams read per socket per loop turn at most
 
 FORCE_ARM_MAGIC = 21196
+
+MISSION_MAX_ITEMS = 500
+MISSION_ITEM_TIMEOUT_S = 1.5  # upload: re-request an item after this ...
+MISSION_RETRIES = 5  # ... this many times, then cancel
+MISSION_ALT_MAX_M = 1000.0  # above home
+MISSION_DIST_MAX_M = 10000.0  # from home, horizontally
 
 # MAV_RESULT
 ACCEPTED = M.MAV_RESULT_ACCEPTED
@@ -198,6 +240,7 @@ HOME_POSITION = M.MAVLINK_MSG_ID_HOME_POSITION
 MESSAGE_INTERVAL = M.MAVLINK_MSG_ID_MESSAGE_INTERVAL
 EXTENDED_SYS_STATE = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ODOMETRY = M.MAVLINK_MSG_ID_ODOMETRY
+MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
 PROTOCOL_VERSION = 300
 
 #: PX4 "normal" (GCS) mode stream rates, Hz.
@@ -211,6 +254,7 @@ GCS_RATES_HZ = {
     SYS_STATUS: 1.0,
     EXTENDED_SYS_STATE: 1.0,
     HOME_POSITION: 0.5,
+    MISSION_CURRENT: 1.0,
     VFR_HUD: 4.0,
     BATTERY_STATUS: 0.5,
 }
@@ -227,6 +271,7 @@ ONBOARD_RATES_HZ = {
     SYS_STATUS: 5.0,
     EXTENDED_SYS_STATE: 5.0,
     HOME_POSITION: 0.5,
+    MISSION_CURRENT: 1.0,
     VFR_HUD: 10.0,
     BATTERY_STATUS: 0.5,
 }
@@ -405,6 +450,39 @@ class _Cmd:
     raw: bytes  # params as bytes, for the duplicate check
 
 
+@dataclass(frozen=True)
+class _WireItem:
+    """A mission item as it came in (MISSION_ITEM_INT fields; legacy x/y as 1e7 ints)."""
+
+    seq: int
+    frame: int
+    command: int
+    autocontinue: int
+    params: tuple  # param1..4
+    x: int
+    y: int
+    z: float
+
+
+@dataclass
+class _Upload:
+    link: LinkState
+    partner: tuple[int, int]
+    count: int
+    items: list = field(default_factory=list)
+    last_tx: float = 0.0
+    retries: int = 0
+
+
+_NAV_POINT_CMDS = {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TURNS, M.MAV_CMD_NAV_LOITER_TIME,
+                   M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_TAKEOFF}
+_MISSION_CMDS = _NAV_POINT_CMDS | {M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_CHANGE_SPEED,
+                                   M.MAV_CMD_NAV_DELAY}
+_NO_POINT_CMDS = {M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_NAV_DELAY}
+_AMSL_FRAMES = {M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT}
+_REL_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+
+
 @dataclass
 class LinkState:
     name: str
@@ -480,6 +558,7 @@ class GcsLinks:
             HOME_POSITION: self._home_position,
             EXTENDED_SYS_STATE: self._extended_sys_state,
             ODOMETRY: self._odometry,
+            MISSION_CURRENT: self._mission_current,
         }
         self._commands = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
@@ -503,6 +582,17 @@ class GcsLinks:
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_MISSION_START,
             M.MAV_CMD_DO_CHANGE_SPEED, M.MAV_CMD_DO_ORBIT, M.MAV_CMD_DO_REPOSITION,
         }
+        self._mission_handlers = {
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
+            M.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._on_mission_item,
+            M.MAVLINK_MSG_ID_MISSION_ITEM: self._on_mission_item,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_request,
+            M.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_request,
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._on_mission_set_current,
+            M.MAVLINK_MSG_ID_MISSION_ACK: lambda link, msg: None,  # end of a download
+        }
         self._recent: dict[tuple, tuple[float, int, str]] = {}  # duplicate check
         self._texts_sent: dict[str, float] = {}
         self._text_id = 0
@@ -515,6 +605,10 @@ class GcsLinks:
         self._state_rx_t = -math.inf
         self._next_text_poll = 0.0
         self._cpu = (time.process_time(), time.monotonic(), 0)
+        self._mission: list[_WireItem] = []  # the stored mission, as uploaded
+        self._upload: _Upload | None = None
+        self._progress_key = None  # (run, current) last announced
+        self._reached_sent = (None, 0)  # (run, items announced)
         self.counters = {
             "handler_errors": 0,
             "commands": 0,
@@ -526,6 +620,7 @@ class GcsLinks:
             "setpoints": 0,
             "setpoints_dropped": 0,
             "unhandled_messages": 0,
+            "mission_retries": 0,
         }
 
     # --- life cycle -----------------------------------------------------------------------
@@ -691,6 +786,18 @@ class GcsLinks:
         if now >= self._next_text_poll:
             self._next_text_poll = now + TEXT_POLL_S
             self._poll_texts(now)
+            self._poll_mission()
+        up = self._upload
+        if up is not None and now - up.last_tx > MISSION_ITEM_TIMEOUT_S:
+            if up.retries >= MISSION_RETRIES:
+                self._upload = None
+                self._mission_ack(up.link, up.partner, M.MAV_MISSION_OPERATION_CANCELLED)
+                self.statustext(f"Mission upload timed out waiting for item {len(up.items)}",
+                                M.MAV_SEVERITY_WARNING)
+            else:
+                up.retries += 1
+                self.counters["mission_retries"] += 1
+                self._request_item(up, now)
 
     def _announce_home(self) -> None:
         if self._home_W() is None:
@@ -1012,8 +1119,284 @@ class GcsLinks:
                                                         msg.get_srcComponent()))
         elif mid == M.MAVLINK_MSG_ID_COMMAND_ACK:
             pass
+        elif mid in self._mission_handlers:
+            if self._for_us(msg.target_system, msg.target_component):
+                self._mission_handlers[mid](link, msg)
         else:
             self.counters["unhandled_messages"] += 1
+
+    # --- missions -------------------------------------------------------------------------
+
+    @property
+    def mission_items(self) -> list:
+        """The stored mission as uploaded (wire items)."""
+        return list(self._mission)
+
+    def _mission_ack(self, link: LinkState, partner, kind: int, mission_type: int = 0) -> None:
+        self._send(link, M.MAVLink_mission_ack_message(partner[0], partner[1], int(kind),
+                                                       mission_type))
+
+    def _not_mission_type(self, link, msg) -> bool:
+        mt = int(getattr(msg, "mission_type", 0))
+        if mt == M.MAV_MISSION_TYPE_MISSION:
+            return False
+        self._mission_ack(link, (msg.get_srcSystem(), msg.get_srcComponent()),
+                          M.MAV_MISSION_UNSUPPORTED, mt)
+        return True
+
+    def _request_item(self, up: _Upload, now: float) -> None:
+        up.last_tx = now
+        self._send(up.link, M.MAVLink_mission_request_int_message(
+            up.partner[0], up.partner[1], len(up.items), M.MAV_MISSION_TYPE_MISSION))
+
+    def _store_mission(self, wire: list) -> tuple[int, str]:
+        """Convert and hand to the commander; (MAV_MISSION_RESULT, reason)."""
+        try:
+            items = [self._to_mission_item(w) for w in wire]
+        except ValueError as exc:
+            return M.MAV_MISSION_INVALID, str(exc)
+        setter = getattr(self.commander, "set_mission", None)
+        if callable(setter):
+            result, text = _result(setter(items))
+            self._snap = None
+            if result != ACCEPTED:
+                return M.MAV_MISSION_ERROR, text or "mission refused"
+        self._mission = list(wire)
+        self._progress_key = None
+        return M.MAV_MISSION_ACCEPTED, ""
+
+    def _on_mission_count(self, link, msg) -> None:
+        if self._not_mission_type(link, msg):
+            return
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        self._upload = None
+        count = int(msg.count)
+        if count > MISSION_MAX_ITEMS:
+            self._mission_ack(link, partner, M.MAV_MISSION_NO_SPACE)
+            self.statustext(f"Mission refused: {count} items, at most {MISSION_MAX_ITEMS}",
+                            M.MAV_SEVERITY_WARNING)
+            return
+        if count == 0:
+            kind, text = self._store_mission([])
+            self._mission_ack(link, partner, kind)
+            return
+        self._upload = _Upload(link, partner, count)
+        self._request_item(self._upload, time.monotonic())
+
+    def _on_mission_item(self, link, msg) -> None:
+        up = self._upload
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        if int(getattr(msg, "mission_type", 0)) != M.MAV_MISSION_TYPE_MISSION:
+            return
+        if up is None or up.partner != partner:
+            self.counters["unhandled_messages"] += 1
+            return
+        seq, expected = int(msg.seq), len(up.items)
+        if seq != expected:
+            if seq != expected - 1:  # not just a repeat of the last one
+                self._mission_ack(link, partner, M.MAV_MISSION_INVALID_SEQUENCE)
+            self._request_item(up, time.monotonic())
+            return
+        wire = self._wire_item(msg)
+        kind, text = self._check_item(wire, up.items)
+        if kind != M.MAV_MISSION_ACCEPTED:
+            self._upload = None
+            self._mission_ack(link, partner, kind)
+            self.statustext(f"Mission item {seq} refused: {text}"[:200], M.MAV_SEVERITY_WARNING)
+            return
+        up.items.append(wire)
+        up.retries = 0
+        if len(up.items) < up.count:
+            self._request_item(up, time.monotonic())
+            return
+        self._upload = None
+        kind, text = self._store_mission(up.items)
+        self._mission_ack(link, partner, kind)
+        if kind != M.MAV_MISSION_ACCEPTED:
+            self.statustext(f"Mission refused: {text}"[:200], M.MAV_SEVERITY_WARNING)
+
+    @staticmethod
+    def _wire_item(msg) -> _WireItem:
+        params = (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4))
+        if msg.get_msgId() == M.MAVLINK_MSG_ID_MISSION_ITEM_INT:
+            x, y = int(msg.x), int(msg.y)
+        else:  # legacy float degrees
+            x, y = (_I32_UNSET[0] if not math.isfinite(v) else _i32(v * 1e7)
+                    for v in (float(msg.x), float(msg.y)))
+        return _WireItem(int(msg.seq), int(msg.frame), int(msg.command), int(msg.autocontinue),
+                         params, x, y, float(msg.z))
+
+    def _latlon(self, w: _WireItem) -> tuple[float, float]:
+        """Degrees; NaN for "the current position" (0/0, INT32_MAX, ...)."""
+        if (w.x, w.y) == (0, 0) or w.x in _I32_UNSET or w.y in _I32_UNSET:
+            return math.nan, math.nan
+        return w.x * 1e-7, w.y * 1e-7
+
+    def _height_W(self, w: _WireItem) -> float:
+        """The item's altitude as local ENU z (m)."""
+        if w.frame in _AMSL_FRAMES:
+            return w.z - self.home.alt_m
+        h = self._home_W()
+        return (h[2] if h is not None else 0.0) + w.z
+
+    def _check_item(self, w: _WireItem, before: list) -> tuple[int, str]:
+        """(MAV_MISSION_RESULT, reason) of one item (before: the items accepted so far)."""
+        cmd, (p1, p2, p3, _p4) = w.command, w.params
+        if cmd not in _MISSION_CMDS:
+            return M.MAV_MISSION_UNSUPPORTED, f"command {cmd} is not supported"
+        frames_ok = _AMSL_FRAMES | _REL_FRAMES
+        if cmd in _NO_POINT_CMDS:
+            frames_ok = frames_ok | {M.MAV_FRAME_MISSION}
+        if w.frame not in frames_ok:
+            return M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {w.frame} is not supported"
+        cp = self.params.current().commander
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            if not math.isfinite(p1) or int(p1) != p1 or int(p1) not in (0, 1):
+                return M.MAV_MISSION_INVALID_PARAM1, f"speed type {p1:g} (0 or 1 only)"
+            if not (p2 in (-1.0, -2.0) or 0.0 < p2 <= cp.mpc_xy_vel_max):
+                return M.MAV_MISSION_INVALID_PARAM2, (
+                    f"speed {p2:g} m/s outside (0, MPC_XY_VEL_MAX {cp.mpc_xy_vel_max:g}]")
+            return M.MAV_MISSION_ACCEPTED, ""
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return M.MAV_MISSION_ACCEPTED, ""
+        if cmd == M.MAV_CMD_NAV_DELAY:  # param1 s; -1 (a time of day) is not supported
+            if not (math.isfinite(p1) and p1 >= 0.0):
+                return M.MAV_MISSION_INVALID_PARAM1, f"delay {p1:g} s"
+            return M.MAV_MISSION_ACCEPTED, ""
+        if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
+            if not (math.isfinite(p1) and p1 >= 0.0):
+                return M.MAV_MISSION_INVALID_PARAM1, f"hold time {p1:g} s"
+            if cmd == M.MAV_CMD_NAV_WAYPOINT and not (math.isnan(p2) or p2 >= 0.0):
+                return M.MAV_MISSION_INVALID_PARAM2, f"acceptance radius {p2:g} m"
+        if cmd == M.MAV_CMD_NAV_LOITER_TURNS:
+            if not (math.isfinite(p1) and p1 > 0.0):
+                return M.MAV_MISSION_INVALID_PARAM1, f"turns {p1:g}"
+            if not (math.isfinite(p3) and 1.0 <= abs(p3) <= cp.mc_orbit_rad_max):
+                return M.MAV_MISSION_INVALID_PARAM3, (
+                    f"radius {p3:g} m: |r| outside [1, MC_ORBIT_RAD_MAX {cp.mc_orbit_rad_max:g}]")
+        lat, lon = self._latlon(w)
+        if math.isfinite(lat):
+            if not -90.0 <= lat <= 90.0:
+                return M.MAV_MISSION_INVALID_PARAM5_X, f"latitude {lat:g}"
+            if not -180.0 <= lon <= 180.0:
+                return M.MAV_MISSION_INVALID_PARAM6_Y, f"longitude {lon:g}"
+            e, n, _ = frames.geodetic_to_local(lat, lon, self.home.alt_m, self.home).tolist()
+            h = self._home_W() or [0.0, 0.0, 0.0]
+            if math.hypot(e - h[0], n - h[1]) > MISSION_DIST_MAX_M:
+                return M.MAV_MISSION_INVALID, (
+                    f"{math.hypot(e - h[0], n - h[1]):.0f} m from home (at most "
+                    f"{MISSION_DIST_MAX_M:g})")
+        if cmd != M.MAV_CMD_NAV_LAND:
+            h = self._home_W() or [0.0, 0.0, 0.0]
+            up = self._height_W(w) - h[2]
+            low = 0.0 if cmd != M.MAV_CMD_NAV_TAKEOFF else 1e-3
+            if not (math.isfinite(up) and low <= up <= MISSION_ALT_MAX_M):
+                return M.MAV_MISSION_INVALID_PARAM7, f"altitude {up:g} m above home"
+        return M.MAV_MISSION_ACCEPTED, ""
+
+    def _to_mission_item(self, w: _WireItem) -> MissionItem:
+        p = None
+        if w.command in _NAV_POINT_CMDS:
+            lat, lon = self._latlon(w)
+            if math.isfinite(lat):
+                e, n, _ = frames.geodetic_to_local(lat, lon, self.home.alt_m, self.home).tolist()
+            else:
+                e = n = math.nan
+            up = math.nan if w.command == M.MAV_CMD_NAV_LAND else self._height_W(w)
+            p = [e, n, up]
+        return MissionItem(w.seq, w.command, w.params, None if p is None else np.array(p))
+
+    def _on_mission_request_list(self, link, msg) -> None:
+        if self._not_mission_type(link, msg):
+            return
+        self._send(link, M.MAVLink_mission_count_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), len(self._mission),
+            M.MAV_MISSION_TYPE_MISSION))
+
+    def _on_mission_request(self, link, msg) -> None:
+        if self._not_mission_type(link, msg):
+            return
+        partner = (msg.get_srcSystem(), msg.get_srcComponent())
+        seq = int(msg.seq)
+        if not 0 <= seq < len(self._mission):
+            self._mission_ack(link, partner, M.MAV_MISSION_INVALID_SEQUENCE)
+            return
+        w = self._mission[seq]
+        cur = int(self._progress_current() == seq)
+        if msg.get_msgId() == M.MAVLINK_MSG_ID_MISSION_REQUEST_INT:
+            out = M.MAVLink_mission_item_int_message(
+                partner[0], partner[1], seq, w.frame, w.command, cur, w.autocontinue,
+                *w.params, w.x, w.y, w.z, M.MAV_MISSION_TYPE_MISSION)
+        else:
+            x, y = (math.nan if v in _I32_UNSET else v * 1e-7 for v in (w.x, w.y))
+            out = M.MAVLink_mission_item_message(
+                partner[0], partner[1], seq, w.frame, w.command, cur, w.autocontinue,
+                *w.params, x, y, w.z, M.MAV_MISSION_TYPE_MISSION)
+        self._send(link, out)
+
+    def _on_mission_clear_all(self, link, msg) -> None:
+        if self._not_mission_type(link, msg):
+            return
+        self._upload = None
+        kind, _ = self._store_mission([])
+        self._mission_ack(link, (msg.get_srcSystem(), msg.get_srcComponent()), kind)
+
+    def _on_mission_set_current(self, link, msg) -> None:
+        seq = int(msg.seq)
+        setter = getattr(self.commander, "set_mission_current", None)
+        if not 0 <= seq < len(self._mission):
+            self.statustext(f"Mission: no item {seq} to make current", M.MAV_SEVERITY_WARNING)
+        elif callable(setter):
+            result, text = _result(setter(seq))
+            if result != ACCEPTED and text:
+                self.statustext(text, M.MAV_SEVERITY_WARNING)
+        self._snap = None
+        self._progress_key = None
+        self._send_all(self._mission_current)
+
+    def _progress(self):
+        get = getattr(self.commander, "mission_progress", None)
+        if not callable(get):
+            return None
+        try:
+            return get()
+        except Exception:  # noqa: BLE001
+            self.counters["handler_errors"] += 1
+            log.exception("commander.mission_progress() failed")
+            return None
+
+    def _progress_current(self) -> int:
+        pg = self._progress()
+        return int(getattr(pg, "current", 0)) if pg is not None else 0
+
+    def _mission_current(self):
+        pg = self._progress()
+        n = len(self._mission)
+        if n == 0:
+            state = M.MISSION_STATE_NO_MISSION
+        elif pg is None or not (pg.active or pg.finished or pg.reached):
+            state = M.MISSION_STATE_NOT_STARTED
+        elif pg.finished:
+            state = M.MISSION_STATE_COMPLETE
+        else:
+            state = M.MISSION_STATE_ACTIVE if pg.active else M.MISSION_STATE_PAUSED
+        cur = int(getattr(pg, "current", 0)) if pg is not None else 0
+        return M.MAVLink_mission_current_message(cur, n, state, 0)
+
+    def _poll_mission(self) -> None:
+        pg = self._progress()
+        if pg is None:
+            return
+        key = (pg.run, pg.current, pg.finished)
+        if key != self._progress_key:
+            self._progress_key = key
+            self._send_all(self._mission_current)
+        run, sent = self._reached_sent
+        if run != pg.run:
+            sent = 0
+        for seq in pg.reached[sent:]:
+            self._send_all(lambda s=seq: M.MAVLink_mission_item_reached_message(int(s)))
+        self._reached_sent = (pg.run, len(pg.reached))
 
     # --- parameters -----------------------------------------------------------------------
 

@@ -534,3 +534,65 @@ class Sequence:
 
     def heading(self, t):
         return self._eval(t, "heading")
+
+
+class OrbitTurns:
+    """Approach the circle, fly `turns` turns on it, and come to rest on it.
+
+    As :class:`Orbit` (a Move at approach_speed to the nearest point of the
+    horizontal circle, at rest there at t_circle), but the arc length follows
+    Move's smooth trapezoid over turns * 2 pi radius: the speed ramps 0 -> speed,
+    cruises and ramps back to 0 (tangential acceleration at most accel), so the
+    reference is at rest on the circle from t_end on (p_end_W) and the next
+    rest-to-rest piece can follow. ccw: counter-clockwise seen from above.
+    """
+
+    def __init__(self, center_W, radius: float, speed: float, turns: float, t0: float,
+                 p_now_W, yaw: float = 0.0, ccw: bool = True, approach_speed: float = 1.0,
+                 accel: float = 3.0) -> None:
+        if not (radius > 0.0 and speed > 0.0 and accel > 0.0 and turns > 0.0):
+            raise ValueError("OrbitTurns: radius, speed, turns and accel must be positive")
+        self.center_W = np.asarray(center_W, dtype=float).reshape(3)
+        self.radius, self.speed, self.yaw = float(radius), float(speed), float(yaw)
+        self.turns = float(turns)
+        self.sign = 1.0 if ccw else -1.0
+        p_now = np.asarray(p_now_W, dtype=float).reshape(3)
+        d = p_now[:2] - self.center_W[:2]
+        self.theta0 = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-9 else 0.0
+        entry = self.center_W + self.radius * np.array(
+            [np.cos(self.theta0), np.sin(self.theta0), 0.0])
+        self.approach = Move(p_now, entry, t0, approach_speed, accel, yaw)
+        self.t_circle = self.approach.t_end
+        self.arc = self.turns * 2.0 * np.pi * self.radius
+        self._path = Move(np.zeros(3), [self.arc, 0.0, 0.0], self.t_circle, speed, accel)
+        self.t_end = self._path.t_end
+        th = self.theta0 + self.sign * self.arc / self.radius
+        self.p_end_W = self.center_W + self.radius * np.array([np.cos(th), np.sin(th), 0.0])
+
+    def __repr__(self) -> str:
+        return (f"OrbitTurns(center_W={self.center_W.tolist()}, radius={self.radius}, "
+                f"speed={self.speed}, turns={self.turns}, ccw={self.sign > 0}, "
+                f"t_circle={self.t_circle:.3f}, t_end={self.t_end:.3f}, yaw={self.yaw})")
+
+    def state(self, t):
+        t = np.asarray(t, dtype=float)
+        s, s1, s2, s3 = (x[..., 0] for x in self._path.state(t))
+        r, k = self.radius, self.sign / self.radius
+        th, w, w1, w2 = self.theta0 + k * s, k * s1, k * s2, k * s3
+        c, sn = np.cos(th)[..., None], np.sin(th)[..., None]
+        e_r = np.concatenate([c, sn, np.zeros_like(c)], axis=-1)
+        e_t = np.concatenate([-sn, c, np.zeros_like(c)], axis=-1)
+        w, w1, w2 = (np.asarray(x)[..., None] for x in (w, w1, w2))
+        p = self.center_W + r * e_r
+        v = r * w * e_t
+        a = r * w1 * e_t - r * w**2 * e_r
+        j = r * (w2 - w**3) * e_t - 3.0 * r * w * w1 * e_r
+        on = (t >= self.t_circle)[..., None]
+        if np.all(on):
+            return p, v, a, j
+        pa, va, aa, ja = self.approach.state(t)
+        return (np.where(on, p, pa), np.where(on, v, va), np.where(on, a, aa),
+                np.where(on, j, ja))
+
+    def heading(self, t):
+        return _const_heading(self.yaw, t)

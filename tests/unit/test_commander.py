@@ -269,10 +269,11 @@ def test_mode_refusals():
     assert r.result == DENIED and "setpoint" in r.text
     r = cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_MISSION)
     assert r.result == DENIED and "no mission" in r.text
-    cmd.set_mission(["item"])
+    r = cmd.set_mission(["item"])  # not a mission item: refused, nothing stored
+    assert r.result == DENIED and "not a supported mission item" in r.text
     r = cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_MISSION)
-    assert r.result == UNSUPPORTED and "mission execution not implemented" in r.text
-    assert cmd.mission_start().result == UNSUPPORTED
+    assert r.result == DENIED and "no mission" in r.text
+    assert cmd.mission_start().result == DENIED
     for main, sub in ((cm.MAIN_MANUAL, 0), (cm.MAIN_ACRO, 0), (cm.MAIN_STABILIZED, 0),
                       (cm.MAIN_ALTCTL, 0), (9, 0), (4, 9), (4, cm.SUB_AUTO_READY)):
         assert cmd.set_mode(main, sub).result == UNSUPPORTED, (main, sub)
