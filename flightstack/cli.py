@@ -103,6 +103,7 @@ def _start(args) -> int:
     store = ParamStore(params)
     node = FlightNode(params, args.controller, Hover(np.zeros(3)), sysid=sysid,
                       sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander)
+    node.attach_param_store(store)
     i = args.instance
     gcs_remote = ("127.0.0.1", args.gcs_port or 14550 + i)
     api_remote = ("127.0.0.1", args.api_port or 14540 + i)

@@ -83,6 +83,8 @@ class FlightNode:
         # With a commander (ground-station flight) it decides the trajectory and the
         # arming state each sample; without one the node flies `trajectory`, armed.
         self.commander = commander
+        self.param_store = None
+        self._params_version = 0
         self._was_armed = False
         self._latest: Measurement | None = None  # for telemetry (read by the GCS thread)
         self.sysid = sysid
@@ -144,6 +146,8 @@ class FlightNode:
         t0 = time.perf_counter()
         armed = self.armed
         if self.commander is not None:
+            if self.param_store is not None and self.param_store.version != self._params_version:
+                self._apply_params()
             out = self.commander.update(t, meas)
             armed = out.armed
             if out.trajectory_changed:
@@ -230,6 +234,30 @@ class FlightNode:
                 self._pub.undeclare()
             if session is not None:
                 session.close()
+
+    def attach_param_store(self, store) -> None:
+        """Parameters set over MAVLink: controller ones only while disarmed (guard), and
+        the controller is rebuilt with them at the next sample."""
+        self.param_store = store
+        self._params_version = store.version
+
+        def guard(info) -> str:
+            if info.section != "commander" and self.commander.snapshot().armed:
+                return "controller parameters can be changed on the ground (disarmed) only"
+            return ""
+
+        store.guard = guard
+
+    def _apply_params(self) -> None:
+        params = self.param_store.current()
+        self._params_version = self.param_store.version
+        if params.__dict__ == self.params.__dict__:
+            return
+        trajectory = self.controller.trajectory
+        self.params = params
+        self.controller = make_controller(self.controller.name, params, trajectory)
+        self.controller.prepare(self._last_t)
+        log.info("parameters applied: controller %s rebuilt", self.controller.name)
 
     def latest(self) -> Measurement | None:
         """The newest measurement (telemetry source for the ground-station links)."""

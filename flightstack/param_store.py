@@ -188,6 +188,9 @@ class ParamStore:
         self._lock = threading.Lock()
         self._params = params
         self.version = 0
+        # guard(info) -> reason or "": a veto from the vehicle's state, e.g. controller
+        # parameters only while disarmed (the node rebuilds the controller on the ground)
+        self.guard = None
         self._read_only = frozenset(read_only)
         self._infos: list[ParamInfo] = []
         self._by_name: dict[str, ParamInfo] = {}
@@ -301,6 +304,9 @@ class ParamStore:
             old = float(self._raw(params, info))
             if info.read_only and at_runtime:
                 return False, old, f"{info.name} needs a restart (set {info.key} in the file)"
+            why = self.guard(info) if (self.guard is not None and at_runtime) else ""
+            if why:
+                return False, old, f"{info.name}: {why}"
             try:
                 new_value = self._check(info, value)
                 new_params = self._replaced(params, info, new_value)

@@ -79,10 +79,17 @@ def test_offboard_position_setpoints_and_params(vehicle):
     with pytest.raises(Exception):  # noqa: B017 - MAVSDK reports the refusal as an error
         param.set_param_float("MIS_TAKEOFF_ALT", -5.0)
     assert param.get_param_float("MIS_TAKEOFF_ALT") > 0
+    # A controller gain on the ground: accepted, and the controller is rebuilt with it.
+    param.set_param_float("TM_GAMMA_T", 0.6)
+    assert param.get_param_float("TM_GAMMA_T") == pytest.approx(0.6)
+    wait_until(lambda: "controller dca rebuilt" in pair.log("flightstack"), 10, "the rebuild")
     action.set_takeoff_altitude(2.0)
     action.arm()
     action.takeoff()
     wait_until(lambda: tel.position().relative_altitude_m > 1.9, 20, "2 m")
+    with pytest.raises(Exception):  # noqa: B017 - gains are not changed in the air
+        param.set_param_float("TM_GAMMA_T", 0.4)
+    assert param.get_param_float("TM_GAMMA_T") == pytest.approx(0.6)
     offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -2.0, 0.0))
     offboard.start()
     offboard.set_position_ned(PositionNedYaw(1.0, 0.5, -2.5, 0.0))  # north 1, east 0.5, up 2.5
