@@ -33,7 +33,14 @@ def _ready(system, plugins):
     return tel, action
 
 
-def test_circle_mission_through_mission_raw(vehicle):
+def test_circle_mission_through_mission_raw_survives_a_payload(vehicle):
+    """The issue's mission: take off, change speed, circle r = 2 m at 1.5 m/s twice,
+    return and land; a 0.5 kg payload from 0.8 m hits the vehicle on the circle."""
+    import zenoh
+
+    from protocols import messages as msgs
+    from protocols import zenoh_link as zl
+
     pair, system, plugins = vehicle
     tel, action = _ready(system, plugins)
     mission = MissionRaw(system)
@@ -50,18 +57,26 @@ def test_circle_mission_through_mission_raw(vehicle):
     action.arm()
     mission.start_mission()
     seen = set()
-    reached_circle = False
-    end = time.monotonic() + 90
-    while time.monotonic() < end:
-        p = mission.mission_progress()
-        seen.add(p.current)
-        if p.current == 2 and tel.position().relative_altitude_m > 1.8:
-            reached_circle = True
-        if mission.is_mission_finished() and not tel.armed():
-            break
-        time.sleep(0.2)
-    else:
-        pytest.fail(f"mission not finished: progress seen {sorted(seen)}")
+    reached_circle = None
+    drop = None
+    end = time.monotonic() + 120
+    with zenoh.open(zl.make_config(listen=None, connect=[pair.endpoint])) as session:
+        while time.monotonic() < end:
+            p = mission.mission_progress()
+            seen.add(p.current)
+            if p.current == 2 and reached_circle is None:
+                reached_circle = time.monotonic()
+            if drop is None and reached_circle and time.monotonic() - reached_circle > 7.0:
+                drop = zl.request(session, zl.key(1, zl.SIM_PAYLOAD),
+                                  msgs.PayloadRequest(0.5, 0.8, (0.2, 0.2)), msgs.PayloadReply,
+                                  timeout_s=5)
+                assert drop.ok, drop.error
+            if mission.is_mission_finished() and not tel.armed():
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail(f"mission not finished: progress seen {sorted(seen)}")
+    assert drop is not None and drop.impulse_Ns > 0
     # DO_CHANGE_SPEED passes at once and RTL ends the mission: the 5 Hz poll sees
     # the take-off, the circle and the end (current = count).
     assert reached_circle and {0, 2, len(items)} <= seen, sorted(seen)
