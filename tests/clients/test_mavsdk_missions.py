@@ -116,3 +116,38 @@ def test_offboard_position_setpoints_and_params(vehicle):
     offboard.stop()
     action.land()
     wait_until(lambda: not tel.armed(), 30, "disarmed after landing")
+
+
+def test_waypoint_mission_through_the_mission_plugin(vehicle):
+    import math
+
+    from mavsdk.plugins.mission import Mission, MissionPlan
+    from mavsdk.plugins.mission import MissionItem as Wp
+
+    pair, system, plugins = vehicle
+    tel, action = _ready(system, plugins)
+    mission = Mission(system)
+    plugins.append(mission)
+
+    def wp(north_m, east_m):
+        lat = HOME_LAT + north_m / 111_195.0
+        lon = HOME_LON + east_m / (111_195.0 * math.cos(math.radians(HOME_LAT)))
+        return Wp(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=2.0, speed_m_s=1.0,
+                  is_fly_through=False, loiter_time_s=1.0,
+                  camera_action=Wp.CameraAction.NONE, vehicle_action=Wp.VehicleAction.NONE)
+
+    mission.set_return_to_launch_after_mission(True)
+    mission.upload_mission(MissionPlan([wp(2.0, 0.0), wp(2.0, 2.0)]))
+    action.set_takeoff_altitude(2.0)
+    action.arm()
+    action.takeoff()
+    wait_until(lambda: tel.position().relative_altitude_m > 1.9, 20, "2 m")
+    mission.start_mission()
+    corner = wait_until(lambda: (lambda pv: pv if abs(pv.position.north_m - 2.0) < 0.1
+                                 and abs(pv.position.east_m - 2.0) < 0.1 else None)(
+        tel.position_velocity_ned()), 40, "the second waypoint")
+    assert corner is not None
+    wait_until(lambda: mission.is_mission_finished(), 30, "the mission's end")
+    wait_until(lambda: not tel.armed(), 40, "return, landing and disarm")
+    pv = tel.position_velocity_ned().position
+    assert math.hypot(pv.north_m, pv.east_m) < 0.3  # back home
