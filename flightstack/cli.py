@@ -100,6 +100,10 @@ def _start(args) -> int:
 
     home = Home(*args.home)
     commander = Commander(params.commander, params.vehicle, home_W=np.zeros(3))
+    import dataclasses
+
+    params = dataclasses.replace(params, cascade=dataclasses.replace(
+        params.cascade, controller=CONTROLLERS.index(args.controller)))
     store = ParamStore(params)
     node = FlightNode(params, args.controller, Hover(np.zeros(3)), sysid=sysid,
                       sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander)

@@ -25,7 +25,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from flightstack.control.registry import make_controller
+from flightstack.control.registry import CONTROLLERS, make_controller
 from flightstack.control.types import Measurement
 from flightstack.params import FlightParams
 from protocols import mavlink as mav
@@ -255,7 +255,8 @@ class FlightNode:
             return
         trajectory = self.controller.trajectory
         self.params = params
-        self.controller = make_controller(self.controller.name, params, trajectory)
+        name = CONTROLLERS[params.cascade.controller]
+        self.controller = make_controller(name, params, trajectory)
         self.controller.prepare(self._last_t)
         log.info("parameters applied: controller %s rebuilt", self.controller.name)
 

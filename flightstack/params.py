@@ -134,6 +134,11 @@ class AllocationParams:
 class CascadeParams:
     nmpc_rate_hz: float = param(unit="Hz", min=10.0, max=1000.0, doc="NMPC rate (outputs held)")
     inner_rate_hz: float = param(unit="Hz", min=50.0, max=4000.0, doc="MRAC + allocation rate")
+    controller: int = param(
+        unit="", min=0, max=5,
+        doc="controller in use: 0 dca, 1 l1, 2 nmrac, 3 nmpc, 4 nmpc+thrust, 5 nmpc+rate "
+            "(the order of flightstack.control.registry.CONTROLLERS)",
+    )
 
 
 @dataclass(frozen=True)

@@ -98,6 +98,12 @@ def test_offboard_position_setpoints_and_params(vehicle):
     param.set_param_float("TM_GAMMA_T", 0.6)
     assert param.get_param_float("TM_GAMMA_T") == pytest.approx(0.6)
     wait_until(lambda: "controller dca rebuilt" in pair.log("flightstack"), 10, "the rebuild")
+    # Switch the controller on the ground: the rest of this flight is flown by L1.
+    assert param.get_param_int("CASC_CONTROLLER") == 0
+    param.set_param_int("CASC_CONTROLLER", 1)
+    wait_until(lambda: "controller l1 rebuilt" in pair.log("flightstack"), 10, "the switch")
+    with pytest.raises(Exception):  # noqa: B017 - there are six controllers
+        param.set_param_int("CASC_CONTROLLER", 9)
     action.set_takeoff_altitude(2.0)
     action.arm()
     action.takeoff()
