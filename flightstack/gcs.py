@@ -240,6 +240,8 @@ HOME_POSITION = M.MAVLINK_MSG_ID_HOME_POSITION
 MESSAGE_INTERVAL = M.MAVLINK_MSG_ID_MESSAGE_INTERVAL
 EXTENDED_SYS_STATE = M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 ODOMETRY = M.MAVLINK_MSG_ID_ODOMETRY
+POSITION_TARGET_LOCAL_NED = M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+ACTUATOR_OUTPUT_STATUS = M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
 MISSION_CURRENT = M.MAVLINK_MSG_ID_MISSION_CURRENT
 PROTOCOL_VERSION = 300
 
@@ -257,6 +259,8 @@ GCS_RATES_HZ = {
     MISSION_CURRENT: 1.0,
     VFR_HUD: 4.0,
     BATTERY_STATUS: 0.5,
+    POSITION_TARGET_LOCAL_NED: 1.5,
+    ACTUATOR_OUTPUT_STATUS: 2.0,
 }
 
 #: PX4 "onboard" (API / offboard) mode stream rates, Hz.
@@ -274,6 +278,8 @@ ONBOARD_RATES_HZ = {
     MISSION_CURRENT: 1.0,
     VFR_HUD: 10.0,
     BATTERY_STATUS: 0.5,
+    POSITION_TARGET_LOCAL_NED: 10.0,
+    ACTUATOR_OUTPUT_STATUS: 10.0,
 }
 
 CAPABILITIES = (
@@ -558,6 +564,8 @@ class GcsLinks:
             HOME_POSITION: self._home_position,
             EXTENDED_SYS_STATE: self._extended_sys_state,
             ODOMETRY: self._odometry,
+            POSITION_TARGET_LOCAL_NED: self._position_target_local_ned,
+            ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
             MISSION_CURRENT: self._mission_current,
         }
         self._commands = {
@@ -1036,6 +1044,31 @@ class GcsLinks:
         msg = mav.odometry(w.time_usec, s.p_W, s.q_WB, s.v_W, s.omega_B, velocity_frame="body")
         msg.estimator_type = M.MAV_ESTIMATOR_TYPE_AUTOPILOT
         return msg
+
+    def _position_target_local_ned(self):
+        """The reference the controller flies now (``p_ref_W``, ``v_ref_W`` of the source)."""
+        w = self._wire_state()
+        if w is None:
+            return None
+        p, v = getattr(w.state, "p_ref_W", None), getattr(w.state, "v_ref_W", None)
+        if p is None or v is None:
+            return None
+        ignore = 0b110111000000  # accelerations, force, yaw, yaw rate: not set
+        return M.MAVLink_position_target_local_ned_message(
+            w.boot_ms, M.MAV_FRAME_LOCAL_NED, ignore, *frames.enu_to_ned(p).tolist(),
+            *frames.enu_to_ned(v).tolist(), 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _actuator_output_status(self):
+        """Rotor commands as fractions of the rotor's maximum thrust (``u_rotor_N``)."""
+        w = self._wire_state()
+        if w is None:
+            return None
+        u = getattr(w.state, "u_rotor_N", None)
+        if u is None:
+            return None
+        f_max = self.params.current().vehicle.f_max_N
+        out = [float(x) / f_max for x in u] + [0.0] * (32 - len(u))
+        return M.MAVLink_actuator_output_status_message(w.time_usec, (1 << len(u)) - 1, out)
 
     def _autopilot_version(self):
         return M.MAVLink_autopilot_version_message(

@@ -25,6 +25,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from flightstack.control.registry import CONTROLLERS, make_controller
 from flightstack.control.types import Measurement
 from flightstack.params import FlightParams
@@ -37,6 +39,21 @@ log = logging.getLogger("flightstack")
 EXIT_SIM_LOST = 3
 LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 AUTOPILOT_COMPONENT = 1
+
+
+@dataclass(frozen=True, slots=True)
+class TelemetrySample:
+    """What the ground-station links report: the measured state, the reference being
+    flown and the rotor commands sent (zero when disarmed)."""
+
+    t: float
+    p_W: np.ndarray
+    q_WB: np.ndarray
+    v_W: np.ndarray
+    omega_B: np.ndarray
+    p_ref_W: np.ndarray
+    v_ref_W: np.ndarray
+    u_rotor_N: np.ndarray
 
 
 @dataclass
@@ -86,7 +103,7 @@ class FlightNode:
         self.param_store = None
         self._params_version = 0
         self._was_armed = False
-        self._latest: Measurement | None = None  # for telemetry (read by the GCS thread)
+        self._latest: TelemetrySample | None = None  # for telemetry (read by the GCS thread)
         self.sysid = sysid
         self.sim_addr = sim_addr
         self.zenoh_config = zenoh_config
@@ -159,7 +176,8 @@ class FlightNode:
             self.controller.set_landed(out.landed_state == LANDED_ON_GROUND or not armed)
         u_N, st = self.controller.step(meas)
         dt = time.perf_counter() - t0
-        self._latest = meas
+        self._latest = TelemetrySample(t, od.p_W, od.q_WB, od.v_W, od.omega_B, st.p_ref_W,
+                                       st.v_ref_W, u_N if armed else np.zeros(4))
         reply = self.link.encode(
             mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
         conn.sendall(reply)
@@ -260,8 +278,8 @@ class FlightNode:
         self.controller.prepare(self._last_t)
         log.info("parameters applied: controller %s rebuilt", self.controller.name)
 
-    def latest(self) -> Measurement | None:
-        """The newest measurement (telemetry source for the ground-station links)."""
+    def latest(self) -> TelemetrySample | None:
+        """The newest sample (telemetry source for the ground-station links)."""
         return self._latest
 
     def summary_json(self) -> str:

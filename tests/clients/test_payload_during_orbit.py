@@ -78,6 +78,14 @@ def test_orbit_survives_a_payload_and_lands():
             _wait_state(rec, lambda s: s.p_W[2] > 1.95, 20, "2 m")
             # Orbit the current position: r = 2 m at 1.5 m/s.
             assert _command(m, mavutil.mavlink.MAV_CMD_DO_ORBIT, 2.0, 1.5) == ok
+            # The reference flown and the rotor outputs are in the telemetry too.
+            _drain(m)
+            tgt = m.recv_match(type="POSITION_TARGET_LOCAL_NED", blocking=True, timeout=3)
+            act = m.recv_match(type="ACTUATOR_OUTPUT_STATUS", blocking=True, timeout=3)
+            assert tgt is not None and tgt.z == pytest.approx(-2.0, abs=0.1)
+            assert act is not None and act.active == 0b1111
+            assert all(0.1 < a < 0.9 for a in act.actuator[:4])
+            assert sum(act.actuator[:4]) * 16.0 == pytest.approx(1.9 * 9.80665, rel=0.2)
             time.sleep(8.0)  # onto the circle and up to speed
             with_payload = zl.request(rec.session, zl.key(1, zl.SIM_PAYLOAD),
                                       msgs.PayloadRequest(0.5, 0.8, (0.2, 0.2)),
