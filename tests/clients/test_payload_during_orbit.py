@@ -100,6 +100,9 @@ def test_orbit_survives_a_payload_and_lands():
                 if s is not None and t_imp <= st.t <= t_imp + 5.0:
                     errs.append(np.linalg.norm(s.p_W - st.p_ref_W))
                     tilts.append(2 * math.asin(min(1.0, math.hypot(s.q_WB[1], s.q_WB[2]))))
+            print(f"after the impact: max position error {max(errs):.3f} m, last-second "
+                  f"mean {float(np.mean(errs[-500:])):.4f} m, "
+                  f"max tilt {math.degrees(max(tilts)):.1f} deg")
             assert len(errs) > 2000
             assert rec.truth[-1].payload_state == msgs.PAYLOAD_ATTACHED
             assert max(errs) < 0.6, max(errs)  # it keeps flying the orbit
