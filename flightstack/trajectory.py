@@ -362,6 +362,27 @@ class Land(Move):
         super().__init__(p0, p1, t0, speed_m_s, accel, yaw)
 
 
+def _on_circle(traj, t, s, s1, s2, s3):
+    """p, v, a, j on ``traj``'s circle (centre_W, radius, sign, theta0) at arc length s
+    with derivatives s1..s3; before ``traj.t_circle`` the ``traj.approach`` piece."""
+    r, k = traj.radius, traj.sign / traj.radius
+    th, w, w1, w2 = traj.theta0 + k * s, k * s1, k * s2, k * s3
+    c, sn = np.cos(th)[..., None], np.sin(th)[..., None]
+    e_r = np.concatenate([c, sn, np.zeros_like(c)], axis=-1)
+    e_t = np.concatenate([-sn, c, np.zeros_like(c)], axis=-1)
+    w, w1, w2 = (np.asarray(x)[..., None] for x in (w, w1, w2))
+    p = traj.center_W + r * e_r
+    v = r * w * e_t
+    a = r * w1 * e_t - r * w**2 * e_r
+    j = r * (w2 - w**3) * e_t - 3.0 * r * w * w1 * e_r
+    on = (t >= traj.t_circle)[..., None]
+    if np.all(on):
+        return p, v, a, j
+    pa, va, aa, ja = traj.approach.state(t)
+    return (np.where(on, p, pa), np.where(on, v, va), np.where(on, a, aa),
+            np.where(on, j, ja))
+
+
 class Orbit:
     """Approach the circle, then orbit it with a smooth speed ramp.
 
@@ -399,26 +420,12 @@ class Orbit:
 
     def state(self, t):
         t = np.asarray(t, dtype=float)
-        V, Tr, r = self.speed, self.T_ramp, self.radius
+        V, Tr = self.speed, self.T_ramp
         H, h, h1, h2 = _ramp((t - self.t_circle) / Tr)
         after = np.maximum(t - self.t_circle - Tr, 0.0)
-        s = V * Tr * H + V * after  # arc length along the circle
-        k = self.sign / r
-        th, w, w1, w2 = self.theta0 + k * s, k * V * h, k * V / Tr * h1, k * V / Tr**2 * h2
-        c, sn = np.cos(th)[..., None], np.sin(th)[..., None]
-        e_r = np.concatenate([c, sn, np.zeros_like(c)], axis=-1)
-        e_t = np.concatenate([-sn, c, np.zeros_like(c)], axis=-1)
-        w, w1, w2 = (np.asarray(x)[..., None] for x in (w, w1, w2))
-        p = self.center_W + r * e_r
-        v = r * w * e_t
-        a = r * w1 * e_t - r * w**2 * e_r
-        j = r * (w2 - w**3) * e_t - 3.0 * r * w * w1 * e_r
-        on = (t >= self.t_circle)[..., None]
-        if np.all(on):
-            return p, v, a, j
-        pa, va, aa, ja = self.approach.state(t)
-        return (np.where(on, p, pa), np.where(on, v, va), np.where(on, a, aa),
-                np.where(on, j, ja))
+        # arc length along the circle and its first three derivatives
+        s = V * Tr * H + V * after
+        return _on_circle(self, t, s, V * h, V / Tr * h1, V / Tr**2 * h2)
 
     def heading(self, t):
         return _const_heading(self.yaw, t)
@@ -577,22 +584,7 @@ class OrbitTurns:
     def state(self, t):
         t = np.asarray(t, dtype=float)
         s, s1, s2, s3 = (x[..., 0] for x in self._path.state(t))
-        r, k = self.radius, self.sign / self.radius
-        th, w, w1, w2 = self.theta0 + k * s, k * s1, k * s2, k * s3
-        c, sn = np.cos(th)[..., None], np.sin(th)[..., None]
-        e_r = np.concatenate([c, sn, np.zeros_like(c)], axis=-1)
-        e_t = np.concatenate([-sn, c, np.zeros_like(c)], axis=-1)
-        w, w1, w2 = (np.asarray(x)[..., None] for x in (w, w1, w2))
-        p = self.center_W + r * e_r
-        v = r * w * e_t
-        a = r * w1 * e_t - r * w**2 * e_r
-        j = r * (w2 - w**3) * e_t - 3.0 * r * w * w1 * e_r
-        on = (t >= self.t_circle)[..., None]
-        if np.all(on):
-            return p, v, a, j
-        pa, va, aa, ja = self.approach.state(t)
-        return (np.where(on, p, pa), np.where(on, v, va), np.where(on, a, aa),
-                np.where(on, j, ja))
+        return _on_circle(self, t, s, s1, s2, s3)
 
     def heading(self, t):
         return _const_heading(self.yaw, t)
