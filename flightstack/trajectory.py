@@ -362,6 +362,22 @@ class Land(Move):
         super().__init__(p0, p1, t0, speed_m_s, accel, yaw)
 
 
+def _enter_circle(traj, center_W, radius, speed, yaw, ccw, t0, p_now_W, approach_speed,
+                  accel) -> None:
+    """Set up ``traj``'s circle and its approach: a straight move from p_now to the
+    nearest point of the circle, after which the circle starts (``t_circle``)."""
+    traj.center_W = np.asarray(center_W, dtype=float).reshape(3)
+    traj.radius, traj.speed, traj.yaw = float(radius), float(speed), float(yaw)
+    traj.sign = 1.0 if ccw else -1.0
+    p_now = np.asarray(p_now_W, dtype=float).reshape(3)
+    d = p_now[:2] - traj.center_W[:2]
+    traj.theta0 = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-9 else 0.0
+    entry = traj.center_W + traj.radius * np.array(
+        [np.cos(traj.theta0), np.sin(traj.theta0), 0.0])
+    traj.approach = Move(p_now, entry, t0, approach_speed, accel, yaw)
+    traj.t_circle = traj.approach.t_end
+
+
 def _on_circle(traj, t, s, s1, s2, s3):
     """p, v, a, j on ``traj``'s circle (centre_W, radius, sign, theta0) at arc length s
     with derivatives s1..s3; before ``traj.t_circle`` the ``traj.approach`` piece."""
@@ -400,16 +416,7 @@ class Orbit:
                  accel: float = 3.0) -> None:
         if not (radius > 0.0 and speed > 0.0 and accel > 0.0):
             raise ValueError("Orbit: radius, speed and accel must be positive")
-        self.center_W = np.asarray(center_W, dtype=float).reshape(3)
-        self.radius, self.speed, self.yaw = float(radius), float(speed), float(yaw)
-        self.sign = 1.0 if ccw else -1.0
-        p_now = np.asarray(p_now_W, dtype=float).reshape(3)
-        d = p_now[:2] - self.center_W[:2]
-        self.theta0 = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-9 else 0.0
-        entry = self.center_W + self.radius * np.array(
-            [np.cos(self.theta0), np.sin(self.theta0), 0.0])
-        self.approach = Move(p_now, entry, t0, approach_speed, accel, yaw)
-        self.t_circle = self.approach.t_end
+        _enter_circle(self, center_W, radius, speed, yaw, ccw, t0, p_now_W, approach_speed, accel)
         self.T_ramp = 1.875 * self.speed / float(accel)
         self.t_end = self.t_circle + self.T_ramp  # steady orbit from here
 
@@ -559,17 +566,8 @@ class OrbitTurns:
                  accel: float = 3.0) -> None:
         if not (radius > 0.0 and speed > 0.0 and accel > 0.0 and turns > 0.0):
             raise ValueError("OrbitTurns: radius, speed, turns and accel must be positive")
-        self.center_W = np.asarray(center_W, dtype=float).reshape(3)
-        self.radius, self.speed, self.yaw = float(radius), float(speed), float(yaw)
+        _enter_circle(self, center_W, radius, speed, yaw, ccw, t0, p_now_W, approach_speed, accel)
         self.turns = float(turns)
-        self.sign = 1.0 if ccw else -1.0
-        p_now = np.asarray(p_now_W, dtype=float).reshape(3)
-        d = p_now[:2] - self.center_W[:2]
-        self.theta0 = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-9 else 0.0
-        entry = self.center_W + self.radius * np.array(
-            [np.cos(self.theta0), np.sin(self.theta0), 0.0])
-        self.approach = Move(p_now, entry, t0, approach_speed, accel, yaw)
-        self.t_circle = self.approach.t_end
         self.arc = self.turns * 2.0 * np.pi * self.radius
         self._path = Move(np.zeros(3), [self.arc, 0.0, 0.0], self.t_circle, speed, accel)
         self.t_end = self._path.t_end

@@ -6,7 +6,7 @@ import socket
 import struct
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -709,13 +709,6 @@ def test_port_in_use_raises_and_leaks_nothing():
 
 
 # --- a real client ------------------------------------------------------------------------
-
-
-@dataclass
-class _Mavsdk:
-    sdk: object
-    system: object
-    plugins: list = field(default_factory=list)
 
 
 def test_mavsdk_sees_a_healthy_vehicle():
