@@ -1,0 +1,213 @@
+"""``groundstation demo``: the whole product in one command.
+
+Starts ``sitl start --scenario idle`` (real time by default) and ``flightstack
+start`` as child processes with the embedded zenoh default (peers on
+loopback, no router), then flies one mission through the MAVLink mission
+protocol: take-off to 2 m, hover 10 s with a 0.5 kg payload dropped from
+0.8 m onto (0.2, 0.2) m of the body 3 s into the hover (the paper's static
+scenario), a 2 m circle at 1.5 m/s for two laps with the payload attached
+(its dynamic scenario), and landing at the centre. The flight is recorded as
+``demo.tlog`` and ``demo.rrd`` in ``--out``, with the children's logs, and
+the report is printed.
+
+Ctrl-C or SIGTERM, or either child dying, stops everything: the recording is
+closed (readable), the children are ended by their pids (SIGTERM, then
+SIGKILL after 10 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from protocols import zenoh_link as zl
+
+ROOT = Path(__file__).resolve().parent.parent
+START_TIMEOUT_S = 240.0  # the flight stack compiles its NMPC on a first run
+HOVER_ALT_M, HOVER_S, DROP_AFTER_S = 2.0, 10.0, 3.0
+CIRCLE_RADIUS_M, CIRCLE_SPEED_M_S, CIRCLE_LAPS = 2.0, 1.5, 2.0
+
+
+class ChildDied(RuntimeError):
+    pass
+
+
+def _free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Children:
+    """sitl and flightstack as child processes; output to files in ``out``."""
+
+    def __init__(self, out: Path, instance: int, controller: str, speed: float,
+                 free_ports: bool):
+        self.out = out
+        self.i = instance
+        if free_ports:
+            self.hil = _free_port()
+            self.sitl_ep = zl.endpoint(_free_port())
+            self.fs_ep = zl.endpoint(_free_port())
+            self.gcs_local = _free_port(socket.SOCK_DGRAM)
+            self.ports = ["--gcs-port", str(_free_port(socket.SOCK_DGRAM)), "--api-port",
+                          str(_free_port(socket.SOCK_DGRAM)), "--gcs-local-port",
+                          str(self.gcs_local), "--api-local-port",
+                          str(_free_port(socket.SOCK_DGRAM))]
+        else:
+            self.hil = 4560 + instance
+            self.sitl_ep, self.fs_ep = zl.sim_endpoint(instance), zl.flightstack_endpoint(instance)
+            self.gcs_local = 18570 + instance
+            self.ports = []
+        self.controller = controller
+        self.speed = speed
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._files: list = []
+
+    def _start(self, name: str, argv: list[str]) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        fh = open(self.out / f"{name}.log", "w")  # noqa: SIM115 - closed in stop()
+        self._files.append(fh)
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", *argv], cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def _wait_line(self, name: str, text: str, timeout_s: float) -> None:
+        path = self.out / f"{name}.log"
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if text in path.read_text(errors="replace"):
+                return
+            self.check()
+            time.sleep(0.1)
+        raise ChildDied(f"{name} not ready within {timeout_s:g} s (see {path})")
+
+    def start(self, say) -> None:
+        i = str(self.i)
+        self._start("sitl", ["sitl.cli", "start", "--instance", i, "--scenario", "idle",
+                             "--speed", f"{self.speed:g}", "--hil-port", str(self.hil),
+                             "--zenoh-listen", self.sitl_ep])
+        self._wait_line("sitl", "HIL server on", 60.0)
+        say(f"sitl started (pid {self.procs['sitl'].pid}, HIL tcp:127.0.0.1:{self.hil}, "
+            f"zenoh {self.sitl_ep})")
+        self._start("flightstack", ["flightstack.cli", "start", "--instance", i, "--controller",
+                                    self.controller, "--sim", f"tcp:127.0.0.1:{self.hil}",
+                                    "--zenoh-connect", self.sitl_ep, "--zenoh-listen",
+                                    self.fs_ep, *self.ports])
+        say("flightstack starting (a first run compiles the NMPC, about a minute)")
+        self._wait_line("flightstack", "GCS link", START_TIMEOUT_S)
+        say(f"flightstack started (pid {self.procs['flightstack'].pid}, controller "
+            f"{self.controller}, GCS link udp:127.0.0.1:{self.gcs_local})")
+
+    def check(self) -> None:
+        for name, p in self.procs.items():
+            rc = p.poll()
+            if rc is not None:
+                raise ChildDied(f"{name} exited with code {rc} (see {self.out / (name + '.log')})")
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for fh in self._files:
+            fh.close()
+
+
+def run_demo(args) -> int:
+    from .cli import Interrupted, _print_summary, run_logged_mission
+    from .link import LinkError
+    from .mission import circle_plan
+    from .report import format_report
+    from .sim_link import SimLinkError
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def say(text: str) -> None:
+        print(f"demo: {text}", flush=True)
+
+    kids = Children(out, args.instance, args.controller, args.speed, args.free_ports)
+    gs = argparse.Namespace(
+        cmd="demo", instance=args.instance, connect=f"udpout:127.0.0.1:{kids.gcs_local}",
+        timeout=30.0, zenoh_connect=[kids.sitl_ep, kids.fs_ep], zenoh_config=None, arm=True,
+        log_stem="demo")
+    dropped: dict = {}
+
+    def plan_of(link):
+        _wait_ready(link, kids)
+        return circle_plan(CIRCLE_RADIUS_M, CIRCLE_SPEED_M_S, CIRCLE_LAPS, HOVER_ALT_M,
+                           _latlon(link), 1 + args.instance, hold=HOVER_S)
+
+    def on_tick(st, elapsed, rec, link):
+        kids.check()
+        if "t" in dropped or st.mission_seq != 1 or st.t is None:
+            return
+        dropped.setdefault("hover_t0", st.t)
+        if st.t - dropped["hover_t0"] < DROP_AFTER_S:
+            return
+        rep = rec.sim.drop_payload(args.mass, args.height, (0.2, 0.2))
+        dropped["t"] = rep.impact_time_s
+        rec.event(f"payload {args.mass:g} kg from {args.height:g} m: impact at "
+                  f"{rep.impact_time_s:.3f} s, {rep.impact_speed_m_s:.2f} m/s", "WARN")
+        say(f"payload {args.mass:g} kg dropped from {args.height:g} m: impact at t = "
+            f"{rep.impact_time_s:.3f} s, {rep.impact_speed_m_s:.2f} m/s, impulse "
+            f"{rep.impulse_Ns:.3f} N s")
+
+    rc = 1
+    try:
+        kids.start(say)
+        summary, report, rec = run_logged_mission(gs, plan_of, on_tick=on_tick,
+                                                  log_out=str(out), say=say)
+        _print_summary(summary, report)
+        if report is not None:
+            print(format_report(report))
+        print(f"logs: {rec.tlog_path} {rec.rrd_path}")
+        print(f"replay: groundstation replay {rec.rrd_path}")
+        if not summary.completed:
+            sys.stderr.write(f"groundstation demo: {summary.reason}\n")
+        rc = 0 if summary.completed else 1
+    except Interrupted:
+        sys.stderr.write("groundstation demo: interrupted; logs closed\n")
+        rc = 130
+    except (ChildDied, LinkError, SimLinkError) as exc:
+        sys.stderr.write(f"groundstation demo: {exc}\n")
+        rc = 1
+    except SystemExit as exc:  # fail() from a helper: already reported
+        rc = int(exc.code or 1)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        kids.stop()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    return rc
+
+
+def _wait_ready(link, kids, timeout_s: float = 60.0) -> None:
+    """Until the vehicle sends positions (its estimator has samples) and is armable."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        kids.check()
+        s = link.state()
+        sy = link.latest("SYS_STATUS")
+        prearm = 268435456  # MAV_SYS_STATUS_PREARM_CHECK
+        if s.p_W is not None and sy is not None and sy.onboard_control_sensors_health & prearm:
+            return
+        time.sleep(0.2)
+    raise ChildDied(f"the vehicle was not ready to arm within {timeout_s:g} s")
+
+
+def _latlon(link):
+    link.wait_for(("GLOBAL_POSITION_INT",), 5.0)
+    g = link.latest("GLOBAL_POSITION_INT")
+    return g.lat * 1e-7, g.lon * 1e-7
