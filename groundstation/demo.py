@@ -44,6 +44,16 @@ def _free_port(kind=socket.SOCK_STREAM) -> int:
         return s.getsockname()[1]
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the demo dies, even by SIGKILL (Linux)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 class Children:
     """sitl and flightstack as child processes; output to files in ``out``."""
 
@@ -76,7 +86,8 @@ class Children:
         self._files.append(fh)
         self.procs[name] = subprocess.Popen(
             [sys.executable, "-m", *argv], cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True)
+            stdin=subprocess.DEVNULL, start_new_session=True,  # Ctrl-C reaches the demo only
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
 
     def _wait_line(self, name: str, text: str, timeout_s: float) -> None:
         path = self.out / f"{name}.log"
