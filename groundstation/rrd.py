@@ -393,11 +393,15 @@ class _Matcher:
         return res
 
 
+# The drawing's rotor positions, body FLU, in the project's rotor order: the X650 of
+# sitl/airframes/x650.toml (d_x = d_y = 0.23 m). For display only; the ground station
+# does not import the simulator (package boundary), pass ``airframe=`` for another frame.
+X650_ROTORS_B = ((0.23, -0.23, 0.0), (-0.23, -0.23, 0.0), (-0.23, 0.23, 0.0), (0.23, 0.23, 0.0))
+
+
 def _rotor_positions_B(airframe) -> np.ndarray:
     if airframe is None:
-        from sitl.airframe import load_airframe
-
-        airframe = load_airframe()
+        airframe = X650_ROTORS_B
     if hasattr(airframe, "rotor_positions_B"):
         return np.asarray(airframe.rotor_positions_B, dtype=float)
     return np.asarray(airframe, dtype=float).reshape(4, 3)

@@ -498,3 +498,10 @@ def test_tlog_read_report_and_convert(tmp_path):
     d2 = rep.report_file(out)
     for key in ("samples", "mae_p_cm", "mae_v_cm_s", "max_pos_err_cm", "tilt_max_deg"):
         assert d2[key] == pytest.approx(d[key], rel=1e-12, abs=1e-12), key
+
+
+def test_display_rotors_match_the_simulated_airframe():
+    """The drawing's constant geometry is the X650 the simulator flies."""
+    from sitl.airframe import load_airframe
+
+    np.testing.assert_allclose(rrd.X650_ROTORS_B, load_airframe().rotor_positions_B)
