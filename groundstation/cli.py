@@ -36,6 +36,18 @@ def _interrupt(signum, frame):
     raise Interrupted()
 
 
+class shielded:
+    """Ignore SIGINT/SIGTERM inside (closing the logs must not be cut short by a second
+    Ctrl-C); the previous handlers come back after."""
+
+    def __enter__(self):
+        self._old = [signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)]
+
+    def __exit__(self, *exc):
+        for s, h in zip((signal.SIGINT, signal.SIGTERM), self._old, strict=True):
+            signal.signal(s, h)
+
+
 def _instance(text: str) -> int:
     if not text.isdigit() or not 0 <= int(text) <= MAX_INSTANCE:
         raise argparse.ArgumentTypeError(f"unknown instance {text!r} (0..{MAX_INSTANCE})")
@@ -163,9 +175,12 @@ def cmd_status(args) -> int:
         if not args.watch:
             print(_status_text(link))
             return 0
-        while True:
-            print(_status_text(link) + "\n", flush=True)
-            time.sleep(1.0)
+        try:
+            while True:
+                print(_status_text(link) + "\n", flush=True)
+                time.sleep(1.0)
+        except Interrupted:  # Ctrl-C is how --watch ends
+            return 0
 
 
 def cmd_simple(args) -> int:
@@ -271,7 +286,8 @@ def cmd_log(args) -> int:
     except Interrupted:
         pass
     finally:
-        rec.close()
+        with shielded():
+            rec.close()
     print(json.dumps({"tlog": str(rec.tlog_path), "rrd": None if rec.rrd is None else
                       str(rec.rrd_path), "seconds": round(time.monotonic() - t0, 1),
                       "zenoh": rec.gaps()}))
@@ -317,10 +333,11 @@ def run_logged_mission(args, plan_of, *, on_tick=None, log_out: str | None, say=
         if rec is not None:
             rec.event(f"mission {'complete' if summary.completed else 'failed'}")
     finally:
-        if rec is not None:
-            rec.close()
-        else:
-            link.close()
+        with shielded():
+            if rec is not None:
+                rec.close()
+            else:
+                link.close()
     if rec is not None:
         from .report import report_file
 

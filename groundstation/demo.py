@@ -137,7 +137,7 @@ class Children:
 
 
 def run_demo(args) -> int:
-    from .cli import Interrupted, _print_summary, run_logged_mission
+    from .cli import Interrupted, _print_summary, run_logged_mission, shielded
     from .link import LinkError
     from .mission import circle_plan
     from .report import format_report
@@ -198,9 +198,8 @@ def run_demo(args) -> int:
     except SystemExit as exc:  # fail() from a helper: already reported
         rc = int(exc.code or 1)
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        kids.stop()
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        with shielded():
+            kids.stop()
     return rc
 
 

@@ -85,7 +85,15 @@ def test_orbit_survives_a_payload_and_lands():
             assert tgt is not None and tgt.z == pytest.approx(-2.0, abs=0.1)
             assert act is not None and act.active == 0b1111
             assert all(0.1 < a < 0.9 for a in act.actuator[:4])
-            assert sum(act.actuator[:4]) * 16.0 == pytest.approx(1.9 * 9.80665, rel=0.2)
+            # ... and they are the controller's rotor commands of that very sample
+            # (u_rotor_N / f_max, f_max = 16 N), checked against its zenoh status.
+            time.sleep(0.3)
+            status = {round(st.t * 1e6): st for st in rec.status}
+            k = int(act.time_usec)
+            st = status.get(k) or status.get(k - 1) or status.get(k + 1)
+            assert st is not None, "no control status for the actuator sample"
+            np.testing.assert_allclose(np.array(act.actuator[:4]) * 16.0, st.u_rotor_N,
+                                       rtol=1e-5, atol=1e-4)
             time.sleep(8.0)  # onto the circle and up to speed
             with_payload = zl.request(rec.session, zl.key(1, zl.SIM_PAYLOAD),
                                       msgs.PayloadRequest(0.5, 0.8, (0.2, 0.2)),

@@ -143,8 +143,18 @@ def test_status_arm_takeoff_land(vehicle):
         assert r.returncode == 0, (argv, r.stdout, r.stderr)
     tr = vehicle.pair.recorder.truth
     assert max(m.p_W[2] for m in tr) == pytest.approx(1.2, abs=0.15)
-    r = gs("status", *vehicle.args, timeout=30)
-    assert "disarmed" in r.stdout
+    import signal
+
+    w = gs_popen("status", "--watch", *vehicle.args)
+    try:
+        time.sleep(3.5)
+        w.send_signal(signal.SIGINT)
+        out, err = w.communicate(timeout=20)
+    finally:
+        if w.poll() is None:
+            w.kill()
+    assert w.returncode == 0, err
+    assert out.count("mode ") >= 2 and "disarmed" in out
     # Refused by the vehicle (disarmed: no take-off): exit 1 with the reason.
     r = gs("takeoff", "--alt", 1.0, *vehicle.args, timeout=30)
     assert r.returncode == 1 and "takeoff" in r.stderr
