@@ -158,7 +158,7 @@ class VehicleLink:
         # (vehicle time s, p ENU) of every LOCAL_POSITION_NED / POSITION_TARGET_LOCAL_NED
         self.series: dict[str, deque] = {"p_W": deque(maxlen=200_000),
                                          "p_ref_W": deque(maxlen=200_000)}
-        self._tlog = open(tlog, "ab") if tlog else None  # noqa: SIM115 - closed in close()
+        self._tlog = open(tlog, "wb") if tlog else None  # noqa: SIM115 - closed in close()
         self._tlog_flushed = time.monotonic()
         self.tlog_path = tlog
         self._threads = [threading.Thread(target=self._reader, name="gcs-rx", daemon=True),
