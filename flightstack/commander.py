@@ -260,6 +260,7 @@ class Commander:
         self._failsafe = False
         self._gcs_t: float | None = None
         self._gcs_lost = False
+        self._dll_action_t: float | None = None  # GCS-loss failsafe: act at this time
         self._mission: list = []
         self._mis_cur = 0  # index of the current mission item
         self._mis_reached: list[int] = []
@@ -332,7 +333,11 @@ class Commander:
             self._gcs_t = float(t)
             if self._gcs_lost:
                 self._gcs_lost = False
-                self._say(SEVERITY_INFO, "Connection to ground station regained")
+                if self._dll_action_t is not None:  # back before the action: stay in hold
+                    self._dll_action_t = None
+                    self._say(SEVERITY_INFO, "Connection to ground station regained: holding")
+                else:
+                    self._say(SEVERITY_INFO, "Connection to ground station regained")
 
     # -- helpers (lock held) -------------------------------------------------
     def _say(self, severity: int, text: str) -> None:
@@ -349,6 +354,7 @@ class Commander:
     def _set_mode(self, main: int, sub: int) -> None:
         self._main, self._sub = main, sub
         self._failsafe = False
+        self._dll_action_t = None
         self._goal = None
         self._orbit = None
         self._land_t0 = None
@@ -958,10 +964,38 @@ class Commander:
             self._assign(self._disarmed_hover)
 
     def _watch_links(self, t: float) -> None:
+        """GCS link loss (COM_DL_LOSS_T without a GCS heartbeat, once one was heard): a
+        flying vehicle holds for COM_FAIL_ACT_T, then NAV_DLL_ACT (1 hold, 2 return,
+        3 land), as PX4's failsafe state machine does. A returning or landing vehicle
+        carries on; a heartbeat before the action cancels it (the hold stays); any mode
+        change cancels it too (``_set_mode``)."""
+        pr = self._params
         if (self._gcs_t is not None and not self._gcs_lost
-                and t - self._gcs_t > self._params.com_dl_loss_t):
+                and t - self._gcs_t > pr.com_dl_loss_t):
             self._gcs_lost = True
-            self._say(SEVERITY_CRITICAL, "Connection to ground station lost")
+            act = int(pr.nav_dll_act)
+            busy = (self._main, self._sub) in ((MAIN_AUTO, SUB_AUTO_RTL), (MAIN_AUTO,
+                                                                           SUB_AUTO_LAND))
+            if act == 0 or not self._armed or not self._flying() or busy:
+                self._say(SEVERITY_CRITICAL, "Connection to ground station lost")
+                return
+            self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
+            self._failsafe = True
+            names = {1: "hold", 2: "return", 3: "land"}
+            if act in (2, 3):
+                self._dll_action_t = t + pr.com_fail_act_t
+                self._say(SEVERITY_CRITICAL, f"Connection to ground station lost: holding, "
+                                             f"{names[act]} in {pr.com_fail_act_t:g} s")
+            else:
+                self._say(SEVERITY_CRITICAL, "Connection to ground station lost: holding")
+        if self._dll_action_t is not None and t >= self._dll_action_t:
+            self._dll_action_t = None
+            act = int(pr.nav_dll_act)
+            res = self._rtl_locked() if act == 2 else self._land_locked()
+            if res.accepted:
+                self._failsafe = True
+                self._say(SEVERITY_CRITICAL, "Failsafe: ground station lost, "
+                                             f"{'returning' if act == 2 else 'landing'}")
 
     def _offboard_step(self, t: float) -> None:
         """(Re)plan towards the newest setpoint when it differs from the one planned for."""

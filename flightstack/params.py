@@ -252,6 +252,14 @@ class CommanderParams:
         unit="s", min=5, max=300, doc="ground-station link loss after this long without a "
         "GCS heartbeat"
     )
+    nav_dll_act: int = param(
+        unit="", min=0, max=3, doc="action on ground-station link loss: 0 none, 1 hold, "
+        "2 return, 3 land (PX4's values)"
+    )
+    com_fail_act_t: float = param(
+        unit="s", min=0.0, max=25.0, doc="hold this long after a failsafe triggers before its "
+        "action (return, land)"
+    )
     lndmc_trig_time: float = param(
         unit="s", min=0.1, max=10.0, doc="landed conditions held this long -> landed"
     )

@@ -329,6 +329,61 @@ def test_gcs_link_loss_is_reported():
     assert "Connection to ground station lost" in texts
 
 
+@pytest.mark.parametrize("act,mode,final", [(2, "AUTO.RTL", "home"), (3, "AUTO.LAND", "here")])
+def test_gcs_link_loss_holds_then_returns_or_lands(act, mode, final):
+    """NAV_DLL_ACT: hold for COM_FAIL_ACT_T after COM_DL_LOSS_T, then return / land."""
+    cmd = _commander(nav_dll_act=act, com_fail_act_t=3.0)
+    veh = KinematicVehicle(cmd)
+    veh.run(0.05)
+    cmd.gcs_heartbeat(veh.t)
+    assert cmd.arm(True).accepted and cmd.takeoff(2.0).accepted
+    veh.run(6.0, until=lambda v: cmd.snapshot().mode_name == "AUTO.LOITER")
+    assert cmd.reposition([3.0, 1.0, 2.0]).accepted
+    t_hb = veh.t
+    cmd.gcs_heartbeat(t_hb)  # the last one
+    loss_t = PARAMS.commander.com_dl_loss_t
+    assert veh.run(loss_t + 1.0, until=lambda v: cmd.snapshot().gcs_lost)
+    assert veh.t - t_hb == pytest.approx(loss_t, abs=0.01)
+    s = cmd.snapshot()
+    assert s.mode_name == "AUTO.LOITER" and s.failsafe
+    t_lost = veh.t
+    assert veh.run(5.0, until=lambda v: cmd.snapshot().mode_name == mode)
+    assert veh.t - t_lost == pytest.approx(3.0, abs=0.01)
+    texts = [x.text for x in cmd.pop_texts()]
+    assert any("holding, " in x for x in texts) and any("Failsafe" in x for x in texts)
+    p_at_action = veh.p.copy()
+    assert veh.run(40.0, until=lambda v: not cmd.snapshot().armed)  # landed, disarmed
+    target = np.zeros(2) if final == "home" else p_at_action[:2]
+    np.testing.assert_allclose(veh.p[:2], target, atol=0.05)
+
+
+def test_gcs_link_back_before_the_action_keeps_the_hold():
+    cmd, veh = _flying()
+    cmd.set_params(dataclasses.replace(PARAMS.commander, nav_dll_act=2, com_fail_act_t=3.0))
+    cmd.gcs_heartbeat(veh.t)
+    veh.run(PARAMS.commander.com_dl_loss_t + 1.0)
+    assert cmd.snapshot().gcs_lost and cmd.snapshot().mode_name == "AUTO.LOITER"
+    cmd.gcs_heartbeat(veh.t)
+    veh.run(5.0)
+    s = cmd.snapshot()
+    assert not s.gcs_lost and s.mode_name == "AUTO.LOITER" and s.armed
+    assert any("regained: holding" in x.text for x in cmd.pop_texts())
+
+
+def test_gcs_link_loss_on_the_ground_or_disabled_does_nothing():
+    cmd = _commander(nav_dll_act=2)
+    veh = KinematicVehicle(cmd)
+    cmd.gcs_heartbeat(0.0)
+    veh.run(PARAMS.commander.com_dl_loss_t + 4.0)
+    assert cmd.snapshot().gcs_lost and cmd.snapshot().mode_name == "POSCTL"
+    cmd, veh = _flying()
+    cmd.set_params(dataclasses.replace(PARAMS.commander, nav_dll_act=0))
+    cmd.gcs_heartbeat(veh.t)
+    veh.run(PARAMS.commander.com_dl_loss_t + 8.0)
+    assert cmd.snapshot().gcs_lost and cmd.snapshot().mode_name == "AUTO.LOITER"
+    assert not cmd.snapshot().failsafe
+
+
 def test_requests_from_another_thread_while_updating():
     cmd, veh = _flying()
     stop = threading.Event()
