@@ -157,6 +157,30 @@ accepted items go to ``commander.set_mission`` as
 (1 Hz on both links, and at once when the item changes) and MISSION_ITEM_REACHED
 once per reached item, on both links.
 
+Signing (issue 8; ``signing_key``, :mod:`protocols.signing`): off by
+default. When on, every frame sent on both links is signed (link id 0 on the
+GCS link, 1 on the API link; the timestamp follows the wall clock, see
+:mod:`protocols.signing`), and every frame received is verified before it is
+dispatched (one verifier for both links, so a frame captured on one link and
+replayed on the other is a replay too). Accepted unsigned
+(:data:`UNSIGNED_OK`, a default-deny allow-list): HEARTBEAT and RADIO_STATUS
+(as the MAVLink spec suggests: a client can find the vehicle and see that it
+signs), and reads that change nothing on the vehicle: PARAM_REQUEST_LIST,
+PARAM_REQUEST_READ, MISSION_REQUEST_LIST, MISSION_REQUEST_INT,
+MISSION_REQUEST, TIMESYNC, PING. Signing gives authenticity, not
+secrecy (the telemetry goes out in clear), so these reads leak little that is
+not streamed anyway. Everything else needs a valid signature: COMMAND_LONG and
+COMMAND_INT (all commands, the read-only ones too: SET_MESSAGE_INTERVAL
+changes the link), PARAM_SET, MISSION_COUNT / ITEM / ITEM_INT / CLEAR_ALL /
+SET_CURRENT / ACK, SET_POSITION_TARGET_* and every other setpoint, SET_MODE,
+and any id not listed. Rejected frames are dropped without an answer and
+counted per reason in ``stats()["signing"]``. An unsigned HEARTBEAT does not
+count as the ground station's (``commander.gcs_heartbeat``, the data-link-loss
+failsafe), else anyone could hold the failsafe off. A datagram refreshes the
+link's ``peer`` only when a frame of it was accepted; a signed one also
+refreshes ``signed_peer``, which keeps getting the link's frames even when an
+unsigned client writes to the port later.
+
 The commander is called from this thread only (its methods are expected to
 return promptly). Nothing here converts a frame inline: world/body vectors
 and quaternions go through :mod:`protocols.frames`.
@@ -177,7 +201,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols import frames
+from protocols import frames, signing
 from protocols import mavlink as mav
 from protocols.frames import PX4_HOME, Home
 
@@ -198,6 +222,15 @@ DUPLICATE_WINDOW_S = 1.0
 PARAM_RATE_HZ = 500.0  # PARAM_VALUE stream pace of PARAM_REQUEST_LIST
 MAX_RATE_HZ = 500.0  # SET_MESSAGE_INTERVAL clamp
 RX_BURST = 64  # datagrams read per socket per loop turn at most
+
+#: with signing on, the messages accepted unsigned (see the module doc)
+UNSIGNED_OK = frozenset((
+    M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_RADIO_STATUS,
+    M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_PING,
+))
+SIGNING_LINK_IDS = {"gcs": 0, "api": 1}
 
 FORCE_ARM_MAGIC = 21196
 
@@ -498,6 +531,7 @@ class LinkState:
     sock: socket.socket | None = None
     framer: mav.Link | None = None
     peer: tuple[str, int] | None = None
+    signed_peer: tuple[str, int] | None = None  # the last address that sent a signed frame
     intervals: dict = field(default_factory=dict)  # msg id -> seconds
     next_due: dict = field(default_factory=dict)
     param_queue: deque = field(default_factory=deque)
@@ -508,9 +542,11 @@ class LinkState:
     tx_errors: int = 0
 
     def destinations(self) -> list[tuple[str, int]]:
-        if self.peer is None or self.peer == self.remote:
-            return [self.remote]
-        return [self.remote, self.peer]
+        out = [self.remote]
+        for p in (self.signed_peer, self.peer):
+            if p is not None and p not in out:
+                out.append(p)
+        return out
 
 
 # --- the links ----------------------------------------------------------------------------
@@ -533,6 +569,7 @@ class GcsLinks:
         home: Home = PX4_HOME,
         bind_host: str = "127.0.0.1",
         on_params=None,
+        signing_key: signing.SigningKey | None = None,
     ):
         if not 1 <= sysid <= 255:
             raise ValueError(f"sysid must be 1..255, got {sysid}")
@@ -542,6 +579,11 @@ class GcsLinks:
         self.telemetry_source = telemetry_source
         self.home = home
         self.bind_host = bind_host
+        self._signing_key = signing_key
+        self.verifier: signing.Verifier | None = None
+        if signing_key is not None:
+            self._signing_clock = signing.SigningClock()
+            self.verifier = signing.Verifier(signing_key, UNSIGNED_OK, self._signing_clock)
         #: called (link thread) with ``params.current()`` after each accepted PARAM_SET,
         #: e.g. ``lambda p: commander.set_params(p.commander)``
         self.on_params = on_params
@@ -647,7 +689,12 @@ class GcsLinks:
                 s.setblocking(False)
                 link.sock = s
                 link.local_port = s.getsockname()[1]
-                link.framer = mav.Link(self.sysid, COMPONENT_ID)
+                signer = None
+                if self._signing_key is not None:
+                    signer = signing.Signer(self._signing_key, SIGNING_LINK_IDS[link.name],
+                                            self._signing_clock)
+                link.framer = mav.Link(self.sysid, COMPONENT_ID, signer=signer,
+                                       verifier=self.verifier)
                 now = time.monotonic()
                 link.intervals = {k: 1.0 / hz for k, hz in link.defaults_hz.items()}
                 link.next_due = {k: now for k in link.intervals}
@@ -715,6 +762,17 @@ class GcsLinks:
                 "peer": lk.peer,
                 "intervals_s": dict(lk.intervals),
             }
+        out["signing"] = self.signing_stats()
+        return out
+
+    def signing_stats(self) -> dict:
+        """Signing counters (no key material): ``enabled`` and, when on, frames accepted /
+        rejected per reason on both links and frames signed per link."""
+        if self.verifier is None:
+            return {"enabled": False}
+        out = {"enabled": True, **self.verifier.counters}
+        out["signed_sent"] = {name: (lk.framer.signer.signed if lk.framer else 0)
+                              for name, lk in self.links.items()}
         return out
 
     # --- the loop -------------------------------------------------------------------------
@@ -759,8 +817,16 @@ class GcsLinks:
                 return
             if not data:
                 continue
-            link.peer = addr[:2]
-            for msg in link.framer.feed(data):
+            if self.verifier is None:
+                link.peer = addr[:2]
+                msgs = link.framer.feed(data)
+            else:
+                msgs = link.framer.feed(data)
+                if msgs:
+                    link.peer = addr[:2]
+                    if any(m.get_signed() for m in msgs):
+                        link.signed_peer = addr[:2]
+            for msg in msgs:
                 link.rx_messages += 1
                 try:
                     self._dispatch(link, msg)
@@ -1124,6 +1190,8 @@ class GcsLinks:
         if mid == HEARTBEAT:
             if msg.type != M.MAV_TYPE_GCS and msg.autopilot != M.MAV_AUTOPILOT_INVALID:
                 return  # another vehicle
+            if self.verifier is not None and not msg.get_signed():
+                return  # unsigned: does not hold the data-link-loss failsafe off
             link.last_heartbeat_rx = time.monotonic()
             notify = getattr(self.commander, "gcs_heartbeat", None)
             t = self._vehicle_time()

@@ -42,6 +42,13 @@ frame must not be held hostage (pymavlink's own parser would swallow it).
 The price: a frame that tunnels a complete MAVLink frame in its payload
 (TUNNEL, SERIAL_CONTROL) and arrives in pieces could be lost; the HIL link
 carries no such messages. Not thread-safe: one Link per reader.
+
+Signing (:mod:`protocols.signing`, optional): with a ``signer`` every frame
+sent is signed (incompat flag 0x01, link id, timestamp, signature); with a
+``verifier`` every CRC-valid frame is judged before it is returned: the
+frames it rejects (unsigned, bad signature, replayed or too old) are
+consumed, counted in ``rejected`` and in the verifier's counters, and never
+returned; authenticated messages have ``get_signed()`` true.
 """
 
 from __future__ import annotations
@@ -53,7 +60,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import frames
+from . import frames, signing
 from .frames import PX4_HOME, Home
 
 # --- the dialect module -------------------------------------------------------------------
@@ -477,6 +484,9 @@ _MAP = mavlink.mavlink_map
 _MAX_PAYLOAD = {k: v.unpacker.size for k, v in _MAP.items()}
 
 
+_ACCEPTED = signing.ACCEPTED
+_SIGNED_OK = signing.ACCEPTED_SIGNED
+
 _LAZY = object()  # marker: a valid frame kept raw (Link.lazy_ids)
 
 
@@ -493,7 +503,7 @@ class Link:
     """
 
     def __init__(self, src_system: int, src_component: int, pipe=None,
-                 lazy_ids: frozenset[int] = frozenset()):
+                 lazy_ids: frozenset[int] = frozenset(), signer=None, verifier=None):
         if not (0 <= src_system <= 255 and 0 <= src_component <= 255):
             raise ValueError(f"system/component ids must be 0..255, got {src_system}, "
                              f"{src_component}")
@@ -510,6 +520,14 @@ class Link:
         self.bad_frames = 0
         self.bytes_in = 0
         self.bytes_out = 0
+        self.rejected = 0  # CRC-valid frames the verifier refused
+        self.signer = signer
+        self.verifier = verifier
+        self._tx = self.mav
+        if signer is not None:  # a second packer: self.mav must not check signatures itself
+            self._tx = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
+            sg = self._tx.signing
+            sg.secret_key, sg.sign_outgoing, sg.link_id = signer.key.secret, True, signer.link_id
 
     @property
     def src_system(self) -> int:
@@ -522,8 +540,12 @@ class Link:
     # sending
 
     def encode(self, msg) -> bytes:
+        tx = self._tx
+        if tx is not self.mav:
+            tx.seq = self.mav.seq
+            tx.signing.timestamp = self.signer.next_timestamp()
         try:
-            buf = bytes(msg.pack(self.mav))
+            buf = bytes(msg.pack(tx))
         except Exception as exc:  # noqa: BLE001 - struct/overflow errors of bad fields
             raise ValueError(f"cannot pack {msg.get_type()}: {exc}") from exc
         self.mav.seq = (self.mav.seq + 1) % 256
@@ -578,12 +600,30 @@ class Link:
                 self.bad_bytes += 1
                 pos += 1
                 continue
+            if self.verifier is not None and not self._verified(buf, pos, flen, msg):
+                self.rejected += 1
+                pos += flen
+                continue
             if msg is not _LAZY:
                 out.append(msg)
             self.frames_ok += 1
             pos += flen
         del buf[:pos]
         return out
+
+    def _verified(self, buf: bytearray, pos: int, flen: int, msg) -> bool:
+        frame = buf[pos:pos + flen]
+        if frame[0] == _STX2:
+            msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
+            src = frame[5], frame[6]
+        else:
+            msg_id, src = frame[5], (frame[3], frame[4])
+        verdict = self.verifier.check(frame, msg_id, *src)
+        if verdict not in _ACCEPTED:
+            return False
+        if verdict == _SIGNED_OK and msg is not _LAZY:
+            msg._signed = True
+        return True
 
     @property
     def pending_bytes(self) -> int:
