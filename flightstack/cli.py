@@ -52,11 +52,29 @@ def _sim_addr(text: str) -> tuple[str, int]:
     return parts[1], port
 
 
+class _WithLinks:
+    """The node for ``run_until_signalled``, its JSON summary with the links' signing counters
+    (``"signing"``, no key material) when signing is on."""
+
+    def __init__(self, node, gcs):
+        self.node, self.gcs = node, gcs
+        self.stop = node.stop
+
+    def run(self) -> int:
+        return self.node.run()
+
+    def summary_json(self) -> str:
+        summary = json.loads(self.node.summary_json())
+        summary["signing"] = self.gcs.signing_stats()
+        return json.dumps(summary)
+
+
 def _start(args) -> int:
     import logging
 
     import numpy as np
 
+    from protocols import signing
     from protocols import zenoh_link as zl
 
     from .control.registry import CONTROLLERS
@@ -64,6 +82,10 @@ def _start(args) -> int:
     from .trajectory import Circle, Hover
 
     logging.basicConfig(level=logging.INFO, format="flightstack: %(message)s")
+    try:
+        key = signing.key_from_args(args.signing_key, args.signing_passphrase)
+    except signing.SigningKeyError as exc:
+        fail("flightstack start", str(exc))
     if args.controller not in CONTROLLERS:
         fail("flightstack start", f"unknown controller {args.controller!r}; choose one of "
              f"{', '.join(CONTROLLERS)}")
@@ -87,6 +109,9 @@ def _start(args) -> int:
     sim_addr = args.sim or ("127.0.0.1", 4560 + args.instance)
     sysid = 1 + args.instance
     if args.scenario is not None:  # fly the paper's scenario on its own, armed
+        if key is not None:
+            logging.getLogger("flightstack").info(
+                "signing key not used: --scenario has no ground-station links")
         node = FlightNode(params, args.controller, traj, sysid=sysid, sim_addr=sim_addr,
                           zenoh_config=zcfg, armed=True)
         return run_until_signalled(node, args.stats_json)
@@ -115,17 +140,25 @@ def _start(args) -> int:
         gcs = GcsLinks(sysid, commander, store, node.latest, gcs_remote=gcs_remote,
                        gcs_local_port=args.gcs_local_port or 18570 + i, api_remote=api_remote,
                        api_local_port=args.api_local_port or 14580 + i, home=home,
-                       on_params=lambda p: commander.set_params(p.commander))
+                       on_params=lambda p: commander.set_params(p.commander),
+                       signing_key=key)
         gcs.start()
     except OSError as exc:
         fail("flightstack start", f"ground-station links: {exc}")
     logging.getLogger("flightstack").info(
-        "GCS link udp:127.0.0.1:%d -> %d, API link udp:127.0.0.1:%d -> %d, system id %d",
-        gcs.gcs_port, gcs_remote[1], gcs.api_port, api_remote[1], sysid)
+        "GCS link udp:127.0.0.1:%d -> %d, API link udp:127.0.0.1:%d -> %d, system id %d%s",
+        gcs.gcs_port, gcs_remote[1], gcs.api_port, api_remote[1], sysid,
+        ", MAVLink 2 signing on" if key is not None else "")
     try:
-        return run_until_signalled(node, args.stats_json)
+        if key is None:
+            return run_until_signalled(node, args.stats_json)
+        return run_until_signalled(_WithLinks(node, gcs), args.stats_json)
     finally:
         gcs.stop()
+        if key is not None:
+            st = gcs.signing_stats()
+            logging.getLogger("flightstack").info(
+                "signing: %s", ", ".join(f"{k} {v}" for k, v in st.items() if k != "enabled"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -162,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--zenoh-config", default=None, metavar="FILE")
     st.add_argument("--no-zenoh", action="store_true")
     st.add_argument("--stats-json", default=None, metavar="PATH")
+    from protocols.signing import add_cli_options
+
+    add_cli_options(st)
     args = p.parse_args(argv)
     if args.cmd == "start":
         return _start(args)

@@ -24,6 +24,8 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from protocols.cli import Parser, fail, nonnegative_float, point2, positive_float
+from protocols.signing import SigningKeyError, key_from_args
+from protocols.signing import add_cli_options as add_signing_options
 
 MAX_INSTANCE = 99  # as sitl and flightstack
 
@@ -104,6 +106,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                         "loopback ones)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="zenoh config file (several hosts); replaces the embedded default")
+    add_signing_options(g)
 
 
 # --- helpers ------------------------------------------------------------------------------
@@ -114,7 +117,8 @@ def _link(args, tlog: str | None = None, url: str | None = None):
 
     url = url or args.connect or default_url(args.instance)
     try:
-        link = VehicleLink(url, target_system=1 + args.instance, tlog=tlog)
+        link = VehicleLink(url, target_system=1 + args.instance, tlog=tlog,
+                           signing_key=getattr(args, "signing", None))
     except LinkError as exc:
         fail(f"groundstation {args.cmd}", str(exc))
     try:
@@ -529,6 +533,7 @@ def build_parser() -> Parser:
     d.add_argument("--height", type=positive_float, default=0.8, metavar="M")
     d.add_argument("--free-ports", action="store_true",
                    help="free loopback ports instead of the instance's (tests)")
+    add_signing_options(d)
     d.set_defaults(func=cmd_demo)
     return p
 
@@ -540,6 +545,11 @@ def main(argv: list[str] | None = None) -> int:
         if not all(math.isfinite(x) and abs(x) <= 1.0 for x in args.point):
             fail("groundstation payload drop", f"--point must be within 1 m of the centre: "
                  f"{args.point}")
+    if hasattr(args, "signing_key"):
+        try:
+            args.signing = key_from_args(args.signing_key, args.signing_passphrase)
+        except SigningKeyError as exc:
+            fail(f"groundstation {args.cmd}", str(exc))
     signal.signal(signal.SIGTERM, _interrupt)
     signal.signal(signal.SIGINT, _interrupt)
     try:

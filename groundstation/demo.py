@@ -13,6 +13,12 @@ the report is printed.
 Ctrl-C or SIGTERM, or either child dying, stops everything: the recording is
 closed (readable), the children are ended by their pids (SIGTERM, then
 SIGKILL after 10 s).
+
+Signing: with ``--signing-key FILE`` the flight stack gets the same file
+(its absolute path, never the key, in its argv) and the demo's own link
+signs with it; with ``--signing-passphrase`` the derived key is written to a
+private (0600) temporary file for the flight stack, removed at the end, so
+the passphrase does not appear in the child's argv either.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -58,8 +65,19 @@ class Children:
     """sitl and flightstack as child processes; output to files in ``out``."""
 
     def __init__(self, out: Path, instance: int, controller: str, speed: float,
-                 free_ports: bool):
+                 free_ports: bool, signing_key_file: str | None = None, signing_key=None):
         self.out = out
+        self._key_dir = None
+        self.signing = []
+        if signing_key_file is not None:
+            self.signing = ["--signing-key", str(Path(signing_key_file).resolve())]
+        elif signing_key is not None:  # from a passphrase: a private file, not the argv
+            self._key_dir = tempfile.TemporaryDirectory(prefix="demo-key-")
+            path = Path(self._key_dir.name) / "signing.key"
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(signing_key.secret.hex() + "\n")
+            self.signing = ["--signing-key", str(path)]
         self.i = instance
         if free_ports:
             self.hil = _free_port()
@@ -110,7 +128,7 @@ class Children:
         self._start("flightstack", ["flightstack.cli", "start", "--instance", i, "--controller",
                                     self.controller, "--sim", f"tcp:127.0.0.1:{self.hil}",
                                     "--zenoh-connect", self.sitl_ep, "--zenoh-listen",
-                                    self.fs_ep, *self.ports])
+                                    self.fs_ep, *self.ports, *self.signing])
         say("flightstack starting (a first run compiles the NMPC, about a minute)")
         self._wait_line("flightstack", "GCS link", START_TIMEOUT_S)
         say(f"flightstack started (pid {self.procs['flightstack'].pid}, controller "
@@ -134,6 +152,9 @@ class Children:
                 p.wait()
         for fh in self._files:
             fh.close()
+        if self._key_dir is not None:
+            self._key_dir.cleanup()
+            self._key_dir = None
 
 
 def run_demo(args) -> int:
@@ -149,11 +170,13 @@ def run_demo(args) -> int:
     def say(text: str) -> None:
         print(f"demo: {text}", flush=True)
 
-    kids = Children(out, args.instance, args.controller, args.speed, args.free_ports)
+    key = getattr(args, "signing", None)
+    kids = Children(out, args.instance, args.controller, args.speed, args.free_ports,
+                    getattr(args, "signing_key", None), key)
     gs = argparse.Namespace(
         cmd="demo", instance=args.instance, connect=f"udpout:127.0.0.1:{kids.gcs_local}",
         timeout=30.0, zenoh_connect=[kids.sitl_ep, kids.fs_ep], zenoh_config=None, arm=True,
-        log_stem="demo")
+        log_stem="demo", signing=key)
     dropped: dict = {}
 
     def plan_of(link):

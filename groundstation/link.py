@@ -21,6 +21,17 @@ Telemetry log: with ``tlog`` every frame received from the vehicle and every
 frame sent is appended to a ``.tlog`` (QGroundControl/MAVProxy format: an
 8-byte big-endian UNIX time in microseconds, then the frame), flushed twice a
 second so a kill loses at most half a second.
+
+Signing (``signing_key``, :mod:`protocols.signing`): every frame sent is
+signed (pymavlink's ``setup_signing``; link id = this process's id mod 256,
+the timestamp set from the signing clock before each frame), and every frame
+from the vehicle is verified here, not by pymavlink (which hands frames with
+a bad signature to its ``allow_unsigned_callback`` and records a forgery's
+timestamp before checking it): unsigned, badly signed, replayed or too old
+frames are dropped and counted (:meth:`VehicleLink.signing_stats`). Without a
+key, signed telemetry is read as usual (the signature is not checked), and a
+command that goes unanswered while the vehicle's frames are signed says that
+the vehicle probably wants a key.
 """
 
 from __future__ import annotations
@@ -35,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocols import frames
+from protocols import frames, signing
 from protocols.mavlink import mavlink_module
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -132,7 +143,8 @@ class VehicleLink:
     """One MAVLink connection to vehicle ``target_system`` (see the module doc)."""
 
     def __init__(self, url: str, target_system: int = 1, tlog: str | None = None,
-                 source_system: int = GCS_SYSID, source_component: int = GCS_COMPID):
+                 source_system: int = GCS_SYSID, source_component: int = GCS_COMPID,
+                 signing_key: signing.SigningKey | None = None):
         self.url = url
         self.target_system = target_system
         try:
@@ -143,6 +155,17 @@ class VehicleLink:
             raise LinkError(f"cannot open {url}: {exc.strerror or exc}") from None
         except Exception as exc:  # noqa: BLE001 - pymavlink raises bare exceptions on bad urls
             raise LinkError(f"cannot open {url}: {exc}") from None
+        self.signing_key = signing_key
+        self._signer = self.verifier = None
+        self.signed_rx = 0  # signed frames from the vehicle seen without a key
+        if signing_key is not None:
+            clock = signing.SigningClock()
+            self._signer = signing.Signer(signing_key, os.getpid() % 256, clock)
+            self.conn.setup_signing(signing_key.secret, sign_outgoing=True,
+                                    link_id=self._signer.link_id,
+                                    allow_unsigned_callback=lambda mav, msg_id: True)
+            self.verifier = signing.Verifier(
+                signing_key, (M.MAVLINK_MSG_ID_RADIO_STATUS,), clock)
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._tx_lock = threading.Lock()
@@ -208,6 +231,8 @@ class VehicleLink:
 
     def send(self, msg) -> None:
         with self._tx_lock:
+            if self._signer is not None:
+                self.conn.mav.signing.timestamp = self._signer.next_timestamp()
             try:
                 self.conn.mav.send(msg)
             except OSError:
@@ -233,6 +258,14 @@ class VehicleLink:
                 continue
             if msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != self.target_system:
                 continue
+            buf = msg.get_msgbuf()
+            if self.verifier is not None:
+                verdict = self.verifier.check(buf, msg.get_msgId(), msg.get_srcSystem(),
+                                              msg.get_srcComponent())
+                if verdict not in signing.ACCEPTED:
+                    continue
+            elif signing.frame_is_signed(buf):
+                self.signed_rx += 1
             self._log(msg)
             self._on_message(msg)
 
@@ -266,6 +299,29 @@ class VehicleLink:
                 self.series["p_ref_W"].append((msg.time_boot_ms * 1e-3, (msg.y, msg.x, -msg.z)))
             self._cond.notify_all()
 
+    def signing_stats(self) -> dict:
+        """Frames from the vehicle accepted / dropped per reason (no key material)."""
+        if self.verifier is None:
+            return {"enabled": False, "signed_frames_seen": self.signed_rx}
+        return {"enabled": True, **self.verifier.counters}
+
+    def signing_hint(self) -> str:
+        """Why the vehicle may not be answering, as far as signing goes ('' if no clue)."""
+        if self.verifier is None:
+            if self.signed_rx:
+                return ("; the vehicle signs its MAVLink messages, signing may be required: "
+                        "give --signing-key FILE or --signing-passphrase TEXT")
+            return ""
+        c = self.verifier.counters
+        bad = c[signing.REJECTED_BAD_SIGNATURE]
+        unsigned = c[signing.REJECTED_UNSIGNED]
+        if bad and not c[signing.ACCEPTED_SIGNED]:
+            return f"; {bad} frames from the vehicle had a bad signature: is the signing key right?"
+        if unsigned and not c[signing.ACCEPTED_SIGNED]:
+            return (f"; {unsigned} unsigned frames from the vehicle dropped: is signing on "
+                    f"in the vehicle (flightstack start --signing-key)?")
+        return ""
+
     # --- state -----------------------------------------------------------------------------
 
     def latest(self, kind: str):
@@ -280,7 +336,7 @@ class VehicleLink:
                 left = end - time.monotonic()
                 if left <= 0:
                     raise LinkError(f"no vehicle (system {self.target_system}) answered on "
-                                    f"{self.url} within {timeout_s:g} s")
+                                    f"{self.url} within {timeout_s:g} s{self.signing_hint()}")
                 self._cond.wait(left)
 
     def wait_for(self, kinds: tuple[str, ...], timeout_s: float) -> bool:
@@ -397,7 +453,8 @@ class VehicleLink:
                         break
                     self._cond.wait(left)
         name = M.enums["MAV_CMD"][command].name if command in M.enums["MAV_CMD"] else command
-        raise CommandError(f"no COMMAND_ACK for {name} after {retries} tries")
+        raise CommandError(f"no COMMAND_ACK for {name} after {retries} tries"
+                           f"{self.signing_hint()}")
 
     def command_ok(self, command: int, *params: float, what: str = "") -> None:
         """:meth:`command`, raising :class:`CommandError` with the vehicle's reason unless
@@ -429,7 +486,8 @@ class VehicleLink:
             if msg is None:
                 retries += 1
                 if retries > MISSION_RETRIES:
-                    raise MissionError(f"mission upload timed out ({MISSION_RETRIES} retries)")
+                    raise MissionError(f"mission upload timed out ({MISSION_RETRIES} retries)"
+                                       f"{self.signing_hint()}")
                 self.send(last_sent)
                 continue
             retries = 0
@@ -501,7 +559,7 @@ class VehicleLink:
                     if pv is not None and _param_id(pv) == name:
                         return float(pv.param_value)
                     self._cond.wait(max(0.0, end - time.monotonic()))
-        raise CommandError(f"no PARAM_VALUE for {name}")
+        raise CommandError(f"no PARAM_VALUE for {name}{self.signing_hint()}")
 
 
 def _text(msg) -> str:
