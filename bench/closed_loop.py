@@ -54,6 +54,7 @@ def run(
     params: FlightParams | None = None,
     trace: bool = False,
     timings: bool = False,
+    impact_point: tuple[float, float] | None = None,
 ) -> dict:
     af = load_airframe()
     sp = load_sim_params()
@@ -64,7 +65,8 @@ def run(
     if payload:
         drop = PayloadDrop(d.payload_mass_kg if mass_kg is None else mass_kg,
                            d.drop_height_m if height_m is None else height_m,
-                           d.impact_time_s, tuple(d.impact_point_m))
+                           d.impact_time_s,
+                           tuple(d.impact_point_m) if impact_point is None else impact_point)
     kw = {"payload": drop, "seed": seed}
     if duration_s is not None:
         kw["duration_s"] = duration_s

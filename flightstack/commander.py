@@ -339,6 +339,11 @@ class Commander:
                 else:
                     self._say(SEVERITY_INFO, "Connection to ground station regained")
 
+    def report(self, severity: int, text: str) -> None:
+        """A message for the ground station (STATUSTEXT) from another part of the stack."""
+        with self._lock:
+            self._say(int(severity), str(text))
+
     # -- helpers (lock held) -------------------------------------------------
     def _say(self, severity: int, text: str) -> None:
         self._texts.append(StatusText(severity, text))

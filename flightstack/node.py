@@ -72,6 +72,7 @@ class NodeStats:
     resets: int = 0
     step_s_max: float = 0.0
     step_s_total: float = 0.0  # controller steps
+    fallback_events: int = 0  # NMPC fallback changes (taking over, handing back)
     busy_s: float = 0.0  # handling samples: decode, step, reply, status
     status_published: int = 0
     connect_attempts: int = 0
@@ -176,6 +177,13 @@ class FlightNode:
             self.controller.set_landed(out.landed_state == LANDED_ON_GROUND or not armed)
         u_N, st = self.controller.step(meas)
         dt = time.perf_counter() - t0
+        pop = getattr(self.controller, "pop_events", None)
+        if pop is not None:
+            for severity, text in pop():  # the NMPC fallback taking over or handing back
+                log.warning("%s", text)
+                self.stats.fallback_events += 1
+                if self.commander is not None:
+                    self.commander.report(severity, text)
         self._latest = TelemetrySample(t, od.p_W, od.q_WB, od.v_W, od.omega_B, st.p_ref_W,
                                        st.v_ref_W, u_N if armed else np.zeros(4))
         reply = self.link.encode(

@@ -139,6 +139,19 @@ class CascadeParams:
         doc="controller in use: 0 dca, 1 l1, 2 nmrac, 3 nmpc, 4 nmpc+thrust, 5 nmpc+rate "
             "(the order of flightstack.control.registry.CONTROLLERS)",
     )
+    fallback_after: int = param(
+        unit="", min=1, max=50, doc="consecutive failed or late NMPC steps before the hover "
+        "fallback takes over (the shifted previous solution is flown until then)"
+    )
+    fallback_recover: int = param(
+        unit="", min=1, max=100, doc="consecutive good NMPC steps that end the fallback"
+    )
+    fallback_kp: float = param(unit="1/s^2", min=0.1, max=100.0, doc="fallback position gain")
+    fallback_kd: float = param(unit="1/s", min=0.1, max=100.0, doc="fallback velocity gain")
+    fallback_katt: float = param(unit="1/s", min=0.1, max=100.0,
+                                 doc="fallback attitude gain (body-rate command per rad)")
+    fallback_tilt_max_rad: float = param(unit="rad", min=0.05, max=1.2,
+                                         doc="fallback tilt limit")
 
 
 @dataclass(frozen=True)

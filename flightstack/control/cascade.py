@@ -31,6 +31,18 @@ from .rate_mrac import RateMrac
 from .thrust_mrac import ThrustMrac
 from .types import Measurement
 
+STATUS_FALLBACK = 4  # ControlStatus.nmpc_status while the hover fallback flies
+SEVERITY_CRITICAL, SEVERITY_INFO = 2, 6  # MAV_SEVERITY of the events
+
+
+def _rot(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
 
 def z_B_W(q: np.ndarray) -> np.ndarray:
     """Third column of R_WB: the thrust direction in world axes."""
@@ -73,6 +85,16 @@ class NmpcOuterLoop:
         self._x_pred = None
         self._nmpc_status = 0
         self._nmpc_solve_s = float("nan")
+        self._bad_streak = 0
+        self._good_streak = 0
+        self.fallback_active = False
+        self.fallbacks = 0  # times the hover fallback took over since the last reset
+        self._events: list[tuple[int, str]] = []
+
+    def pop_events(self) -> list[tuple[int, str]]:
+        """(MAV_SEVERITY, text) of fallback changes since the last call, for STATUSTEXT."""
+        ev, self._events = self._events, []
+        return ev
 
     def prepare(self, t0: float) -> None:
         """Warm the NMPC before flight: solve once (cold, iterated) on the reference's
@@ -83,21 +105,85 @@ class NmpcOuterLoop:
         self.nmpc.step(ref.x_ref[0].copy(), ref)
 
     def _outer(self, meas: Measurement) -> bool:
-        """Run the NMPC when it is due on the simulator clock; returns whether it ran."""
+        """Run the NMPC when it is due on the simulator clock; returns whether it ran.
+
+        A failed NMPC step (nonzero status: the NMPC then returns its shifted
+        previous solution) or one longer than the NMPC period counts as bad;
+        ``fallback_after`` bad steps in a row hand (T_d, omega_d) to the hover
+        fallback (:meth:`_hover_fallback`, every sample), ``fallback_recover`` good
+        ones in a row hand them back. The NMPC keeps being stepped meanwhile.
+        """
         k = round(meas.t / self.inner_dt)  # sample index
-        if self._k_last_nmpc is not None and k - self._k_last_nmpc < self.nmpc_every:
-            return False
-        ref = window(self.trajectory, meas.t, self.nmpc.dt, self.nmpc.N,
-                     self.vehicle.mass_kg, self.vehicle.g_m_s2)
-        t0 = time.perf_counter()  # instrumentation only: nothing below depends on it
-        out = self.nmpc.step(meas.as_x(), ref)
-        self._nmpc_solve_s = time.perf_counter() - t0
-        self._T_d = out.T_d
-        self._omega_d = out.omega_d_B  # the paper's omega_d: predicted omega at node 1
-        self._x_pred = out.x_pred
-        self._nmpc_status = out.status
-        self._k_last_nmpc = k
-        return True
+        ran = False
+        if self._k_last_nmpc is None or k - self._k_last_nmpc >= self.nmpc_every:
+            ref = window(self.trajectory, meas.t, self.nmpc.dt, self.nmpc.N,
+                         self.vehicle.mass_kg, self.vehicle.g_m_s2)
+            t0 = time.perf_counter()  # the deadline check below is the only use
+            out = self.nmpc.step(meas.as_x(), ref)
+            self._nmpc_solve_s = time.perf_counter() - t0
+            self._T_d = out.T_d
+            self._omega_d = out.omega_d_B  # the paper's omega_d: predicted omega at node 1
+            self._x_pred = out.x_pred
+            self._nmpc_status = out.status
+            self._k_last_nmpc = k
+            self._watch_nmpc(out.status, self._nmpc_solve_s)
+            ran = True
+        if self.fallback_active:
+            self._T_d, self._omega_d = self._hover_fallback(meas)
+            self._nmpc_status = STATUS_FALLBACK
+        return ran
+
+    def _watch_nmpc(self, status: int, solve_s: float) -> None:
+        c = self.params.cascade
+        late = solve_s > self.inner_dt * self.nmpc_every
+        if status != 0 or late:
+            self._bad_streak += 1
+            self._good_streak = 0
+        else:
+            self._good_streak += 1
+            self._bad_streak = 0
+        if not self.fallback_active and self._bad_streak >= c.fallback_after:
+            self.fallback_active = True
+            self.fallbacks += 1
+            why = f"status {status}" if status != 0 else f"{1e3 * solve_s:.1f} ms solve"
+            self._events.append((SEVERITY_CRITICAL, f"NMPC failing ({why}, {self._bad_streak} "
+                                                    "steps): hover fallback"))
+        elif self.fallback_active and self._good_streak >= c.fallback_recover:
+            self.fallback_active = False
+            self._events.append((SEVERITY_INFO, "NMPC recovered: back to NMPC"))
+
+    def _hover_fallback(self, meas: Measurement) -> tuple[float, np.ndarray]:
+        """A geometric position controller on the same reference (Lee et al., 2010, reduced):
+
+            a_c = a_ref + k_p (p_ref - p) + k_d (v_ref - v) + g e_z,  tilt(a_c) <= tilt_max
+            T_d = m a_c . z_B,   omega_d_B = k_att R_WB^T (z_B x a_c / |a_c|)  (+ yaw rate)
+
+        with the nominal mass m (the Thrust MRAC still scales T_d by k_t).
+        """
+        c, veh = self.params.cascade, self.vehicle
+        p_ref, v_ref, a_ref = (np.asarray(x, dtype=float)
+                               for x in self.trajectory.state(meas.t)[:3])
+        p, v, q = (np.asarray(x, dtype=float) for x in (meas.p_W, meas.v_W, meas.q_WB))
+        if not (np.isfinite(p).all() and np.isfinite(v).all() and np.isfinite(q).all()):
+            return veh.mass_kg * veh.g_m_s2, np.zeros(3)
+        q = q / max(np.linalg.norm(q), 1e-9)
+        a_c = a_ref + c.fallback_kp * (p_ref - p) + c.fallback_kd * (v_ref - v)
+        a_c[2] = max(a_c[2] + veh.g_m_s2, 0.2 * veh.g_m_s2)
+        h = np.linalg.norm(a_c[:2])
+        h_max = a_c[2] * np.tan(c.fallback_tilt_max_rad)
+        if h > h_max:
+            a_c[:2] *= h_max / h
+        R = _rot(q)
+        z_B = R[:, 2]
+        z_d = a_c / np.linalg.norm(a_c)
+        T_d = max(0.0, veh.mass_kg * float(a_c @ z_B))
+        omega_d = c.fallback_katt * (R.T @ np.cross(z_B, z_d))
+        heading = getattr(self.trajectory, "heading", None)
+        if heading is not None:
+            yaw_ref = float(heading(meas.t)[0])
+            yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+            omega_d[2] = c.fallback_katt * float(np.angle(np.exp(1j * (yaw_ref - yaw))))
+        return T_d, omega_d
 
     def _status(self, meas: Measurement, al: AllocationOutput, ran: bool, T_a: float,
                 tau_B: np.ndarray, k_t: float, gamma: np.ndarray, e_v_W: np.ndarray,
