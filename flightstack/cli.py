@@ -131,7 +131,8 @@ def _start(args) -> int:
         params.cascade, controller=CONTROLLERS.index(args.controller)))
     store = ParamStore(params)
     node = FlightNode(params, args.controller, Hover(np.zeros(3)), sysid=sysid,
-                      sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander)
+                      sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander,
+                      reconnect=True)
     node.attach_param_store(store)
     i = args.instance
     gcs_remote = ("127.0.0.1", args.gcs_port or 14550 + i)

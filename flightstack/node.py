@@ -9,8 +9,12 @@ and kept raw, not used for control. Time going backwards (a simulator reset) res
 controller. The cascade's status record is published on zenoh
 (``quad/<sysid>/control/status``) every sample, with a sequence number.
 
-When the simulator link is lost the flight stack stops commanding, says so
-and exits (exit code 3).
+When the simulator link is lost the flight stack stops commanding and says so.
+Flying a scenario on its own it then exits (exit code 3); as a vehicle for
+ground stations (``reconnect=True``) it disarms (the simulated vehicle it
+commanded is gone), tells the ground stations (STATUSTEXT), keeps its
+ground-station links up (the stale state shows as unhealthy sensors) and
+waits for a simulator to connect to again.
 """
 
 from __future__ import annotations
@@ -76,6 +80,7 @@ class NodeStats:
     busy_s: float = 0.0  # handling samples: decode, step, reply, status
     status_published: int = 0
     connect_attempts: int = 0
+    sim_losses: int = 0  # simulator links lost (and, with reconnect, waited out)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -94,6 +99,7 @@ class FlightNode:
         armed: bool = True,
         connect_timeout_s: float | None = None,
         commander=None,
+        reconnect: bool = False,
     ):
         self.params = params
         self.controller = make_controller(controller, params, trajectory)
@@ -110,6 +116,7 @@ class FlightNode:
         self.zenoh_config = zenoh_config
         self.armed = armed
         self.connect_timeout_s = connect_timeout_s
+        self.reconnect = reconnect
         self.f_max = params.vehicle.f_max_N
         self.inner_period_s = 1.0 / params.cascade.inner_rate_hz
         self.nmpc_period_s = 1.0 / params.cascade.nmpc_rate_hz
@@ -144,6 +151,18 @@ class FlightNode:
                     return None
                 self.stop.wait(0.2)
         return None
+
+    def _sim_lost(self) -> None:
+        """Forget the lost simulator: a fresh framer, the vehicle disarmed and told."""
+        self.link = mav.Link(self.sysid, AUTOPILOT_COMPONENT, lazy_ids=self.link.lazy_ids)
+        self._last_t = -1.0
+        self.controller.reset()
+        self.controller.prepare(0.0)
+        if self.commander is not None:
+            if self.commander.snapshot().armed:
+                self.commander.arm(False, force=True)
+            self.commander.report(2, "Simulator link lost: stopped commanding, disarmed; "
+                                     "waiting for the simulator")
 
     def _on_odometry(self, m, conn: socket.socket) -> None:
         try:
@@ -249,12 +268,21 @@ class FlightNode:
             # it out of the cyclic collector so a full collection cannot stall a step.
             gc.collect()
             gc.freeze()
-            with conn:
-                why = self._serve(conn)
-            if why == "lost":
+            while True:
+                with conn:
+                    why = self._serve(conn)
+                if why != "lost":
+                    return 0
+                self.stats.sim_losses += 1
                 log.error("simulator link lost at t=%.3f s: stopped commanding", self._last_t)
-                return EXIT_SIM_LOST
-            return 0
+                if not self.reconnect:
+                    return EXIT_SIM_LOST
+                self._sim_lost()
+                conn = self._connect()
+                if conn is None:
+                    return 0 if self.stop.is_set() else EXIT_SIM_LOST
+                if self.commander is not None:
+                    self.commander.report(6, "Simulator link regained")
         finally:
             if self._pub is not None:
                 self._pub.undeclare()
