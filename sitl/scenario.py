@@ -11,7 +11,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -20,6 +20,13 @@ from protocols.rotation import quat_log, quat_mul, rot_to_quat
 from .config import ScenarioDefaults
 
 KINDS = ("static", "dynamic", "idle")
+
+# Bounds of a payload drop: the schema's (sim.toml ``[scenario]``). Beyond them a
+# request is refused: a finite but absurd one (1e308 kg, 1e308 m) overflowed the
+# release time or turned the state into NaN and ended the simulator.
+_SD = {f.name: f.metadata for f in fields(ScenarioDefaults)}
+MAX_PAYLOAD_MASS_KG: float = _SD["payload_mass_kg"]["max"]
+MAX_DROP_HEIGHT_M: float = _SD["drop_height_m"]["max"]
 
 
 @dataclass(frozen=True)
@@ -32,14 +39,20 @@ class PayloadDrop:
     def check(self, cylinder_radius_m: float) -> None:
         if not (math.isfinite(self.mass_kg) and self.mass_kg > 0):
             raise ValueError(f"payload mass must be positive, got {self.mass_kg}")
+        if self.mass_kg > MAX_PAYLOAD_MASS_KG:
+            raise ValueError(f"payload mass must be at most {MAX_PAYLOAD_MASS_KG} kg, "
+                             f"got {self.mass_kg}")
         if not (math.isfinite(self.height_m) and self.height_m >= 0):
             raise ValueError(f"drop height must be zero or more, got {self.height_m}")
+        if self.height_m > MAX_DROP_HEIGHT_M:
+            raise ValueError(f"drop height must be at most {MAX_DROP_HEIGHT_M} m, "
+                             f"got {self.height_m}")
         if not (math.isfinite(self.impact_time_s) and self.impact_time_s >= 0):
             raise ValueError(f"impact time must be zero or more, got {self.impact_time_s}")
         x, y = self.point_B
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ValueError("impact point must be finite")
-        if x * x + y * y > cylinder_radius_m**2:
+        if math.hypot(x, y) > cylinder_radius_m:  # no overflow for huge x, y
             raise ValueError(
                 f"impact point ({x}, {y}) m is off the airframe "
                 f"(radius {cylinder_radius_m} m)"

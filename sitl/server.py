@@ -52,6 +52,7 @@ log = logging.getLogger("sitl")
 
 HIL_PORT_BASE = 4560
 SIM_COMPONENT = 1  # the simulator's MAVLink component id on the HIL link
+MAX_EVENTS = 1000  # payload/reset events kept for the summary (a query flood stays bounded)
 
 
 @dataclass
@@ -65,7 +66,14 @@ class ServerStats:
     wall_s: float = 0.0
     sim_s: float = 0.0
     truth_published: int = 0
-    events: list = field(default_factory=list)
+    events: list = field(default_factory=list)  # the first MAX_EVENTS (bounded memory)
+    events_dropped: int = 0
+
+    def event(self, ev: dict) -> None:
+        if len(self.events) < MAX_EVENTS:
+            self.events.append(ev)
+        else:
+            self.events_dropped += 1
 
     def as_dict(self) -> dict:
         d = {k: v for k, v in self.__dict__.items() if k != "events"}
@@ -110,14 +118,34 @@ class SimServer:
         self._pending: tuple[int, int, bytes] | None = None  # (k, time_usec, sample bytes)
 
     # -- zenoh ------------------------------------------------------------
-    def _payload_query(self, query) -> None:
+    @staticmethod
+    def _answer(query, make_reply) -> None:
+        """Reply with ``make_reply()``; anything it raises becomes a zenoh error reply (a
+        query is never left unanswered, and nothing is raised into zenoh)."""
         try:
-            req = msgs.decode(bytes(query.payload.to_bytes()), msgs.PayloadRequest)
-            reply = self._drop(req)
-        except msgs.DecodeError as exc:
-            reply = msgs.PayloadReply(False, f"bad request: {exc}", *([math.nan] * 3),
-                                      np.full(3, math.nan), np.full(3, math.nan))
-        query.reply(query.key_expr, msgs.encode(reply))
+            out = msgs.encode(make_reply())
+        except Exception as exc:  # noqa: BLE001 - answer, never raise into zenoh
+            log.warning("query on %s refused: %s: %s", query.key_expr, type(exc).__name__, exc)
+            try:
+                query.reply_err(f"{type(exc).__name__}: {exc}".encode())
+            except Exception:  # noqa: BLE001 - the querier may be gone
+                pass
+            return
+        try:
+            query.reply(query.key_expr, out)
+        except Exception:  # noqa: BLE001 - the querier may be gone
+            pass
+
+    def _payload_query(self, query) -> None:
+        def make():
+            try:
+                req = zl.decode_query(query, msgs.PayloadRequest)
+            except msgs.DecodeError as exc:
+                return msgs.PayloadReply(False, f"bad request: {exc}", *([math.nan] * 3),
+                                         np.full(3, math.nan), np.full(3, math.nan))
+            return self._drop(req)
+
+        self._answer(query, make)
 
     def _drop(self, req: msgs.PayloadRequest) -> msgs.PayloadReply:
         nan3 = np.full(3, math.nan)
@@ -140,7 +168,7 @@ class SimServer:
         r_BP = np.array([req.point_B[0], req.point_B[1], 0.0])
         res = impact(self.sim.mass.mass_kg, self.sim.mass.J_S_B, req.mass_kg, r_BP, tr.q_WB,
                      tr.v_W, tr.omega_B, v_P)
-        self.stats.events.append({"t": t_now, "event": "payload scheduled", "impact_t": t_used,
+        self.stats.event({"t": t_now, "event": "payload scheduled", "impact_t": t_used,
                                   "mass_kg": req.mass_kg, "height_m": req.height_m})
         log.info("payload %.3f kg from %.2f m scheduled to hit at t=%.3f s", req.mass_kg,
                  req.height_m, t_used)
@@ -148,15 +176,20 @@ class SimServer:
                                  res.domega_B)
 
     def _reset_query(self, query) -> None:
+        self._answer(query, lambda: self._reset(query))
+
+    def _reset(self, query) -> msgs.ResetReply:
         try:
-            req = msgs.decode(bytes(query.payload.to_bytes()), msgs.ResetRequest)
+            req = zl.decode_query(query, msgs.ResetRequest)
             kw = {}
             if req.seed >= 0:
                 kw["seed"] = req.seed
             sc = self.scenario
             if req.scenario:
+                # As ``sitl start``: the idle scenario has no payload.
+                extra = {"payload": None} if req.scenario == "idle" else {}
                 sc = Scenario.from_defaults(req.scenario, self.params.scenario,
-                                            seed=kw.get("seed", sc.seed))
+                                            seed=kw.get("seed", sc.seed), **extra)
             elif kw:
                 sc = Scenario(sc.kind, sc.duration_s, sc.altitude_m, sc.circle_radius_m,
                               sc.circle_speed_m_s, sc.payload, kw["seed"])
@@ -165,10 +198,10 @@ class SimServer:
                 self.sim = Simulation(self.airframe, self.params, sc)
                 self._u_N = self.sim.truth().u_rotor
             reply = msgs.ResetReply(True, "", 0.0)
-            self.stats.events.append({"event": "reset", "scenario": sc.kind, "seed": sc.seed})
+            self.stats.event({"event": "reset", "scenario": sc.kind, "seed": sc.seed})
         except (msgs.DecodeError, ValueError) as exc:
             reply = msgs.ResetReply(False, str(exc), math.nan)
-        query.reply(query.key_expr, msgs.encode(reply))
+        return reply
 
     def _publish_truth(self) -> None:
         if self._pub is None:
