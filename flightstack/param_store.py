@@ -256,8 +256,9 @@ class ParamStore:
         return list(self._infos)
 
     def info(self, name: str) -> ParamInfo:
-        """The parameter called ``name`` (exact, else upper cased); KeyError if none."""
-        info = self._by_name.get(name) or self._by_name.get(name.upper())
+        """The parameter called exactly ``name`` (PX4 matches names exactly, so a
+        PARAM_SET of "mis_takeoff_alt" is refused, not applied); KeyError if none."""
+        info = self._by_name.get(name)
         if info is None:
             raise KeyError(f"unknown parameter {name!r}")
         return info

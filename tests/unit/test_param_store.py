@@ -182,7 +182,7 @@ def test_structure_params_can_be_set_before_run_time(store):
 def test_unknown_name():
     s = ParamStore(load_params())
     assert s.set("NOPE", 1.0) == (False, None, "unknown parameter NOPE")
-    assert s.find("nope") is None and s.find("veh_mass") is s.info("VEH_MASS")
+    assert s.find("nope") is None and s.find("veh_mass") is None  # exact, as PX4
 
 
 def test_concurrent_sets_are_all_applied(store):
@@ -230,3 +230,8 @@ def test_float32_values_from_the_wire_become_their_short_decimal(store):
 
 def test_config_error_is_a_value_error():
     assert issubclass(ConfigError, ValueError)
+
+
+def test_names_match_exactly(store):
+    assert store.find("MIS_TAKEOFF_ALT") is not None
+    assert store.find("mis_takeoff_alt") is None
