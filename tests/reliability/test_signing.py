@@ -205,6 +205,7 @@ def test_signed_vehicle(key_file):
     assert rc == 0, err[-2000:]
     summary = last_json(out)
     st = summary["signing"]
+    print("vehicle signing counters:", st)
     assert st["enabled"] is True
     assert st["rejected_unsigned"] >= 4  # (1) and groundstation arm's 3 tries
     assert st["rejected_bad_signature"] >= 1
