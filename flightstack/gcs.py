@@ -66,7 +66,8 @@ the same ``command`` to the sender, on the link it came in on):
   once; unknown id -> UNSUPPORTED; known but nothing to send yet (no home,
   no state sample) -> TEMPORARILY_REJECTED. GET_HOME_POSITION (410) too.
 * SET_MESSAGE_INTERVAL (511): param1 message id, param2 interval in us (0 =
-  this link's default, -1 = off; faster than :data:`MAX_RATE_HZ` is
+  this link's default, -1 = off; longer than 2^31 - 1 us (int32, what
+  MESSAGE_INTERVAL can report) DENIED; faster than :data:`MAX_RATE_HZ` is
   clamped), per link; a message that cannot be streamed -> UNSUPPORTED.
   GET_MESSAGE_INTERVAL (510) answers MESSAGE_INTERVAL.
 * Anything else: UNSUPPORTED.
@@ -221,6 +222,7 @@ STATE_FRESH_S = 1.0
 DUPLICATE_WINDOW_S = 1.0
 PARAM_RATE_HZ = 500.0  # PARAM_VALUE stream pace of PARAM_REQUEST_LIST
 MAX_RATE_HZ = 500.0  # SET_MESSAGE_INTERVAL clamp
+INTERVAL_MAX_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32: longer is DENIED
 RX_BURST = 64  # datagrams read per socket per loop turn at most
 
 #: with signing on, the messages accepted unsigned (see the module doc)
@@ -1798,7 +1800,7 @@ class GcsLinks:
         elif interval_us == -1.0:
             link.intervals.pop(mid, None)
             link.next_due.pop(mid, None)
-        elif interval_us > 0.0:
+        elif 0.0 < interval_us <= INTERVAL_MAX_US:
             link.intervals[mid] = max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ)
             link.next_due[mid] = now
         else:

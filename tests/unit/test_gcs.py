@@ -575,6 +575,13 @@ def test_set_message_interval_changes_a_stream_rate(rig):
     assert command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
                    1e5).result == M.MAV_RESULT_UNSUPPORTED
     assert command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, LP, -5).result == M.MAV_RESULT_DENIED
+    # longer than MESSAGE_INTERVAL's int32 can say (found by the fuzzer): DENIED, and the
+    # interval stays reportable
+    for huge in (2.0**31, 1e38):
+        assert command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, LP, huge).result == \
+            M.MAV_RESULT_DENIED
+    ack, mi = request(c, M.MAV_CMD_GET_MESSAGE_INTERVAL, "MESSAGE_INTERVAL", LP)
+    assert ack.result == 0 and mi.interval_us == 1_000_000
 
 
 def test_default_rates_gcs_and_onboard(rig):
