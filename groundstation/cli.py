@@ -378,6 +378,10 @@ def cmd_mission(args) -> int:
         sys.stderr.write(f"groundstation mission {args.kind}: interrupted\n")
         return 130
     _print_summary(summary, report)
+    gaps = {} if rec is None else rec.gaps()
+    if gaps:
+        print("  zenoh      " + ", ".join(
+            f"{k} {v['received']} received, {v['lost']} lost" for k, v in gaps.items()))
     if rec is not None:
         print(f"  logs       {rec.tlog_path}, {rec.rrd_path}")
     if args.json:
@@ -386,7 +390,8 @@ def cmd_mission(args) -> int:
             "duration_s": summary.duration_s, "mavlink_mae_p_cm": summary.mae_p_cm,
             "mavlink_max_err_cm": summary.max_err_cm, "report": report,
             "tlog": None if rec is None else str(rec.tlog_path),
-            "rrd": None if rec is None else str(rec.rrd_path)}, indent=1, default=float))
+            "rrd": None if rec is None else str(rec.rrd_path), "zenoh": gaps},
+            indent=1, default=float))
     if not summary.completed:
         sys.stderr.write(f"groundstation mission {args.kind}: {summary.reason}\n")
         return 1

@@ -80,6 +80,9 @@ def test_hover_mission_completes_logs_and_reports(vehicle, tmp_path):
     assert "%" in r.stdout and "item 2/3 LOITER_TIME" in r.stdout  # the progress bar
     s = json.loads(summary.read_text())
     rrd, tlog = s["rrd"], s["tlog"]
+    # the recorder counted every zenoh sample: none lost at the default rates
+    assert s["zenoh"]["truth"]["received"] > 2000 and s["zenoh"]["truth"]["lost"] == 0
+    assert s["zenoh"]["status"]["received"] > 2000 and s["zenoh"]["status"]["lost"] == 0
     # The .tlog parses with pymavlink and holds the flight.
     counts = tlog_counts(tlog)
     assert counts.get("HEARTBEAT", 0) >= 5
