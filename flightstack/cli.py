@@ -6,7 +6,14 @@ import dataclasses
 import json
 import sys
 
-from protocols.cli import Parser, fail, finite_float, positive_float, run_until_signalled
+from protocols.cli import (
+    Parser,
+    fail,
+    finite_float,
+    ipv4_address,
+    positive_float,
+    run_until_signalled,
+)
 from protocols.schema import ConfigError
 
 from .params import load_params
@@ -135,20 +142,20 @@ def _start(args) -> int:
                       reconnect=True)
     node.attach_param_store(store)
     i = args.instance
-    gcs_remote = ("127.0.0.1", args.gcs_port or 14550 + i)
-    api_remote = ("127.0.0.1", args.api_port or 14540 + i)
+    gcs_remote = (args.gcs_host, args.gcs_port or 14550 + i)
+    api_remote = (args.gcs_host, args.api_port or 14540 + i)
     try:
         gcs = GcsLinks(sysid, commander, store, node.latest, gcs_remote=gcs_remote,
                        gcs_local_port=args.gcs_local_port or 18570 + i, api_remote=api_remote,
                        api_local_port=args.api_local_port or 14580 + i, home=home,
                        on_params=lambda p: commander.set_params(p.commander),
-                       signing_key=key)
+                       signing_key=key, bind_host=args.bind)
         gcs.start()
     except OSError as exc:
         fail("flightstack start", f"ground-station links: {exc}")
     logging.getLogger("flightstack").info(
-        "GCS link udp:127.0.0.1:%d -> %d, API link udp:127.0.0.1:%d -> %d, system id %d%s",
-        gcs.gcs_port, gcs_remote[1], gcs.api_port, api_remote[1], sysid,
+        "GCS link udp:%s:%d -> %s:%d, API link udp:%s:%d -> %s:%d, system id %d%s",
+        args.bind, gcs.gcs_port, *gcs_remote, args.bind, gcs.api_port, *api_remote, sysid,
         ", MAVLink 2 signing on" if key is not None else "")
     try:
         if key is None:
@@ -189,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="vehicle's own GCS-link port (default 18570+I)")
     st.add_argument("--api-local-port", type=_port, default=None, metavar="PORT",
                     help="vehicle's own API-link port (default 14580+I)")
+    st.add_argument("--bind", type=ipv4_address, default="127.0.0.1", metavar="ADDR",
+                    help="address of the vehicle's GCS/API link sockets (default 127.0.0.1, "
+                         "loopback only; another address is an explicit choice)")
+    st.add_argument("--gcs-host", type=ipv4_address, default="127.0.0.1", metavar="ADDR",
+                    help="host the GCS/API telemetry streams go to (default 127.0.0.1)")
     st.add_argument("--home", type=_point3, default=(47.397742, 8.545594, 488.0),
                     metavar="LAT,LON,ALT", help="home position (default PX4 SITL's)")
     st.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT")

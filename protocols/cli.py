@@ -47,6 +47,16 @@ def nonnegative_float(text: str) -> float:
     return v
 
 
+def ipv4_address(text: str) -> str:
+    """An IPv4 address to bind to (only loopback unless the operator says otherwise)."""
+    import ipaddress
+
+    try:
+        return str(ipaddress.IPv4Address(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an IPv4 address: {text!r}") from None
+
+
 def point2(text: str) -> tuple[float, float]:
     parts = text.split(",")
     if len(parts) != 2:

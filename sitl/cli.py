@@ -10,6 +10,7 @@ import numpy as np
 from protocols.cli import (
     Parser,
     fail,
+    ipv4_address,
     nonnegative_float,
     point2,
     positive_float,
@@ -126,7 +127,7 @@ def _start(args) -> int:
     server = SimServer(af, sp, sc, sysid=1 + args.instance,
                        hil_port=args.hil_port or HIL_PORT_BASE + args.instance,
                        lockstep=not args.no_lockstep, speed=args.speed, duration_s=duration,
-                       zenoh_config=zcfg)
+                       zenoh_config=zcfg, hil_bind=args.hil_bind)
     try:
         return run_until_signalled(server, args.stats_json)
     except OSError as exc:
@@ -155,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--duration", type=positive_float, default=None, metavar="S")
     st.add_argument("--model", choices=("paper", "rigid"), default=None)
     st.add_argument("--hil-port", type=int, default=None, help="override the HIL TCP port")
+    st.add_argument("--hil-bind", type=ipv4_address, default="127.0.0.1", metavar="ADDR",
+                    help="address the HIL server listens on (default 127.0.0.1, loopback "
+                         "only; another address is an explicit choice)")
     st.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
                     help="zenoh endpoint to listen on (default tcp/127.0.0.1 by instance)")
     st.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT")

@@ -96,7 +96,9 @@ class SimServer:
         speed: float = 1.0,
         duration_s: float | None = None,
         zenoh_config=None,
+        hil_bind: str = "127.0.0.1",
     ):
+        self.hil_bind = hil_bind
         self.airframe = airframe
         self.params = params
         self.scenario = scenario
@@ -353,10 +355,10 @@ class SimServer:
         gc.freeze()  # start-up objects are permanent: no full collection over them mid-run
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        srv.bind(("127.0.0.1", self.hil_port))
+        srv.bind((self.hil_bind, self.hil_port))
         srv.listen(1)
         srv.settimeout(0.2)
-        log.info("HIL server on tcp:127.0.0.1:%d (%s, speed %s)", self.hil_port,
+        log.info("HIL server on tcp:%s:%d (%s, speed %s)", self.hil_bind, self.hil_port,
                  "lockstep" if self.lockstep else "free running", self.speed)
         try:
             while not self.stop.is_set():
