@@ -202,7 +202,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols import frames, signing
+from protocols import frames, px4, signing
 from protocols import mavlink as mav
 from protocols.frames import PX4_HOME, Home
 
@@ -249,15 +249,6 @@ DENIED = M.MAV_RESULT_DENIED
 UNSUPPORTED = M.MAV_RESULT_UNSUPPORTED
 FAILED = M.MAV_RESULT_FAILED
 IN_PROGRESS = M.MAV_RESULT_IN_PROGRESS
-
-# PX4 main / sub modes (custom_mode = main << 16 | sub << 24)
-PX4_MAIN_AUTO = 4
-PX4_AUTO_MISSION = 4
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (int(main) << 16) | (int(sub) << 24)
-
 
 # --- messages and rates -------------------------------------------------------------------
 
@@ -1719,7 +1710,7 @@ class GcsLinks:
         start = getattr(self.commander, "mission_start", None)
         if callable(start):
             return start()
-        return self.commander.set_mode(PX4_MAIN_AUTO, PX4_AUTO_MISSION)
+        return self.commander.set_mode(px4.MAIN_AUTO, px4.SUB_AUTO_MISSION)
 
     def _cmd_change_speed(self, link, cmd):
         kind, speed = cmd.p[0], cmd.p[1]

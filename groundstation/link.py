@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import threading
 import time
 from collections import deque
@@ -46,8 +45,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocols import frames, signing
+from protocols import frames, px4, signing
 from protocols.mavlink import mavlink_module
+
+from .tlog import TlogWriter
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("MAVLINK_DIALECT", "common")
@@ -65,14 +66,6 @@ COMMAND_TIMEOUT_S = 0.7  # ... of this long each
 MISSION_ITEM_TIMEOUT_S = 1.5
 MISSION_RETRIES = 5
 
-# PX4 custom_mode = main << 16 | sub << 24
-PX4_MODES = {
-    (1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (3, 1): "ORBIT", (4, 1): "AUTO.READY",
-    (4, 2): "AUTO.TAKEOFF", (4, 3): "AUTO.LOITER", (4, 4): "AUTO.MISSION", (4, 5): "AUTO.RTL",
-    (4, 6): "AUTO.LAND", (5, 0): "ACRO", (6, 0): "OFFBOARD", (7, 0): "STABILIZED",
-}
-MAIN_AUTO, SUB_AUTO_MISSION = 4, 4
-
 RESULT_NAMES = {k: v.name.removeprefix("MAV_RESULT_") for k, v in M.enums["MAV_RESULT"].items()}
 MISSION_RESULT_NAMES = {k: v.name.removeprefix("MAV_MISSION_")
                         for k, v in M.enums["MAV_MISSION_RESULT"].items()}
@@ -88,11 +81,6 @@ class CommandError(RuntimeError):
 
 class MissionError(RuntimeError):
     """A mission upload refused (MISSION_ACK error) or timed out."""
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    return PX4_MODES.get((main, sub), f"{main}.{sub}")
 
 
 def default_url(instance: int) -> str:
@@ -181,7 +169,7 @@ class VehicleLink:
         # (vehicle time s, p ENU) of every LOCAL_POSITION_NED / POSITION_TARGET_LOCAL_NED
         self.series: dict[str, deque] = {"p_W": deque(maxlen=200_000),
                                          "p_ref_W": deque(maxlen=200_000)}
-        self._tlog = open(tlog, "wb") if tlog else None  # noqa: SIM115 - closed in close()
+        self._tlog = TlogWriter(tlog) if tlog else None
         self._tlog_flushed = time.monotonic()
         self.tlog_path = tlog
         self._threads = [threading.Thread(target=self._reader, name="gcs-rx", daemon=True),
@@ -197,7 +185,6 @@ class VehicleLink:
             th.join(timeout=2.0)
         with self._tx_lock:
             if self._tlog is not None:
-                self._tlog.flush()
                 self._tlog.close()
                 self._tlog = None
         try:
@@ -214,7 +201,7 @@ class VehicleLink:
     # --- i/o threads -----------------------------------------------------------------------
 
     def _log(self, msg) -> None:
-        """Append one frame to the .tlog (caller holds no lock; writes are serialised)."""
+        """Append one frame, as sent or received, to the .tlog (flushed every TLOG_FLUSH_S)."""
         if self._tlog is None:
             return
         buf = msg.get_msgbuf()
@@ -223,7 +210,7 @@ class VehicleLink:
         with self._tx_lock:
             if self._tlog is None:
                 return
-            self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(buf))
+            self._tlog.write_raw(buf, time.time())
             now = time.monotonic()
             if now - self._tlog_flushed > TLOG_FLUSH_S:
                 self._tlog.flush()
@@ -394,7 +381,7 @@ class VehicleLink:
         hb = L.get("HEARTBEAT")
         if hb is not None and hb.get_srcComponent() == AUTOPILOT_COMPID:
             s.armed = bool(hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            s.mode = px4_mode_name(int(hb.custom_mode))
+            s.mode = px4.mode_name(hb.custom_mode)
             s.system_status = int(hb.system_status)
         lp = L.get("LOCAL_POSITION_NED")
         if lp is not None:

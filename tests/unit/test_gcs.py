@@ -14,7 +14,7 @@ import pytest
 from flightstack import gcs as G
 from flightstack.param_store import MAV_PARAM_TYPE_INT32, ParamStore, int_from_wire, int_to_wire
 from flightstack.params import load_params
-from protocols import frames
+from protocols import frames, px4
 from protocols import mavlink as mav
 
 os.environ["MAVLINK20"] = "1"
@@ -253,7 +253,7 @@ def test_heartbeat_content_and_rate_on_both_links(rig):
     assert m.get_srcSystem() == 1 and m.get_srcComponent() == 1 and m.mavlink_version == 3
     assert recv(rig.api, "HEARTBEAT", 1.5) is not None
     # the snapshot drives it
-    rig.cmdr.state = Snapshot(armed=True, custom_mode=G.px4_custom_mode(4, 3), base_mode=1 | 128
+    rig.cmdr.state = Snapshot(armed=True, custom_mode=px4.custom_mode(4, 3), base_mode=1 | 128
                               | 4 | 8 | 16, system_status=4)
     m = recv(rig.gcs, "HEARTBEAT", 1.5, lambda m: m.system_status == 4)
     assert m.custom_mode == 50593792 and m.base_mode & 128
