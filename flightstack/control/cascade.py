@@ -23,6 +23,7 @@ import numpy as np
 
 from flightstack.params import FlightParams
 from flightstack.trajectory import window
+from protocols.rotation import quat_to_rot
 
 from .allocation import AllocationOutput, Allocator
 from .base import ControlStatus
@@ -33,15 +34,6 @@ from .types import Measurement
 
 STATUS_FALLBACK = 4  # ControlStatus.nmpc_status while the hover fallback flies
 SEVERITY_CRITICAL, SEVERITY_INFO = 2, 6  # MAV_SEVERITY of the events
-
-
-def _rot(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def z_B_W(q: np.ndarray) -> np.ndarray:
@@ -93,6 +85,8 @@ class NmpcOuterLoop:
 
     def pop_events(self) -> list[tuple[int, str]]:
         """(MAV_SEVERITY, text) of fallback changes since the last call, for STATUSTEXT."""
+        if not self._events:  # the usual case, every 500 Hz sample: no allocation
+            return []
         ev, self._events = self._events, []
         return ev
 
@@ -173,7 +167,7 @@ class NmpcOuterLoop:
         h_max = a_c[2] * np.tan(c.fallback_tilt_max_rad)
         if h > h_max:
             a_c[:2] *= h_max / h
-        R = _rot(q)
+        R = quat_to_rot(q)
         z_B = R[:, 2]
         z_d = a_c / np.linalg.norm(a_c)
         T_d = max(0.0, veh.mass_kg * float(a_c @ z_B))
