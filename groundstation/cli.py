@@ -261,9 +261,8 @@ class Recording:
 
     def event(self, text: str, level: str = "INFO") -> None:
         if self.rrd is not None:
-            s = self.link.state()
-            t = self.rrd.last_t() if hasattr(self.rrd, "last_t") else s.t
-            self.rrd.add_event(t if t is not None else (s.t or 0.0), text, level)
+            t = self.link.state().t  # the vehicle's (sim) time of its last position
+            self.rrd.add_event(t if t is not None else 0.0, text, level)
 
     def close(self) -> None:
         if self.sim is not None:

@@ -158,7 +158,7 @@ class Children:
 
 
 def run_demo(args) -> int:
-    from .cli import Interrupted, _print_summary, run_logged_mission, shielded
+    from .cli import Interrupted, _center_latlon, _print_summary, run_logged_mission, shielded
     from .link import LinkError
     from .mission import circle_plan
     from .report import format_report
@@ -182,7 +182,7 @@ def run_demo(args) -> int:
     def plan_of(link):
         _wait_ready(link, kids)
         return circle_plan(CIRCLE_RADIUS_M, CIRCLE_SPEED_M_S, CIRCLE_LAPS, HOVER_ALT_M,
-                           _latlon(link), 1 + args.instance, hold=HOVER_S)
+                           _center_latlon(link), 1 + args.instance, hold=HOVER_S)
 
     def on_tick(st, elapsed, rec, link):
         kids.check()
@@ -238,9 +238,3 @@ def _wait_ready(link, kids, timeout_s: float = 60.0) -> None:
             return
         time.sleep(0.2)
     raise ChildDied(f"the vehicle was not ready to arm within {timeout_s:g} s")
-
-
-def _latlon(link):
-    link.wait_for(("GLOBAL_POSITION_INT",), 5.0)
-    g = link.latest("GLOBAL_POSITION_INT")
-    return g.lat * 1e-7, g.lon * 1e-7

@@ -82,7 +82,6 @@ class Summary:
     mae_p_cm: float | None
     max_err_cm: float | None
     samples: int
-    source: str = "MAVLink"  # where the errors were computed from
     texts: list = field(default_factory=list)
 
 

@@ -30,13 +30,17 @@ import struct
 import threading
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from protocols import frames
 from protocols.mavlink import mavlink_module
 
-from .rrd import Flight, LogError
+# rerun (via .rrd, ~0.4 s to import) is loaded only where a Flight is read or converted,
+# so the ground station's MAVLink link (which writes .tlog files) starts fast.
+if TYPE_CHECKING:
+    from .rrd import Flight
 
 mavlink = mavlink_module()  # sets MAVLINK20 / MAVLINK_DIALECT before mavutil is imported
 from pymavlink import mavutil  # noqa: E402 - after the dialect environment
@@ -117,6 +121,8 @@ def read_tlog(path: str | Path, *, sysid: int | None = None,
     :class:`~groundstation.rrd.LogError` naming the file when it is missing, empty,
     holds no MAVLink frames, or no LOCAL_POSITION_NED of the vehicle.
     """
+    from .rrd import Flight, LogError
+
     p = Path(path)
     if not p.exists():
         raise LogError(f"{p}: no such file")
