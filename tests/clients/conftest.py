@@ -1,18 +1,12 @@
 """Fixtures for the real-client tests: sitl (idle, real time) + flightstack for
 ground stations on free loopback ports, and a connected MAVSDK system."""
 
-import socket
 import time
 
 import pytest
 
 from bench.sitl_pair import Pair, wait_for_line
-
-
-def _udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.mavlink_client import udp_port as _udp_port
 
 
 def wait_until(cond, timeout_s: float, what: str):

@@ -7,7 +7,6 @@ control. The vehicle must keep flying the orbit and land afterwards.
 
 import math
 import os
-import socket
 import time
 
 import numpy as np
@@ -20,33 +19,9 @@ from pymavlink import mavutil  # noqa: E402
 from bench.sitl_pair import Pair, wait_for_line  # noqa: E402
 from protocols import messages as msgs  # noqa: E402
 from protocols import zenoh_link as zl  # noqa: E402
-
-NAN = float("nan")
-
-
-def _udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _drain(m):
-    """Drop the telemetry queued while the test was not reading (a full UDP buffer
-    would drop the COMMAND_ACK we are about to wait for)."""
-    while m.recv_match(blocking=False) is not None:
-        pass
-
-
-def _command(m, cmd, *params, timeout_s=5.0):
-    _drain(m)
-    p = list(params) + [NAN] * (7 - len(params))
-    m.mav.command_long_send(1, 1, cmd, 0, *p)
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
-        if ack is not None and ack.command == cmd:
-            return ack.result
-    raise AssertionError(f"no COMMAND_ACK for {cmd}")
+from tests.mavlink_client import command as _command  # noqa: E402
+from tests.mavlink_client import drain as _drain  # noqa: E402
+from tests.mavlink_client import udp_port as _udp_port  # noqa: E402
 
 
 def _wait_state(rec, cond, timeout_s, what):

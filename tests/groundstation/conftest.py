@@ -3,7 +3,6 @@ flightstack on free loopback ports, and a runner for ``groundstation`` as a
 subprocess pointed at them."""
 
 import os
-import socket
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -11,12 +10,7 @@ from dataclasses import dataclass
 import pytest
 
 from bench.sitl_pair import ROOT, Pair, wait_for_line
-
-
-def udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.mavlink_client import udp_port
 
 
 def gs(*argv, timeout=120.0, **kw) -> subprocess.CompletedProcess:

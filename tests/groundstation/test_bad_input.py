@@ -5,16 +5,11 @@ import socket
 import pytest
 
 from tests.groundstation.conftest import gs
+from tests.mavlink_client import udp_port as _free_udp
 
 
 def _free_tcp() -> int:
     with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _free_udp() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 

@@ -15,12 +15,7 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil  # noqa: E402
 
 from bench.sitl_pair import ROOT, Pair, wait_for_line  # noqa: E402
-
-
-def _udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.mavlink_client import udp_port as _udp_port  # noqa: E402
 
 
 def _listening(proto: str, port: int) -> set[str]:

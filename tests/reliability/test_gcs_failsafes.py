@@ -3,7 +3,6 @@ the GCS link lost (hold, then return: NAV_DLL_ACT 2) and the offboard stream los
 (position hold), seen by a pymavlink ground station as PX4's would see them."""
 
 import os
-import socket
 import time
 from pathlib import Path
 
@@ -12,32 +11,11 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil  # noqa: E402
 
 from bench.sitl_pair import ROOT, Pair, wait_for_line  # noqa: E402
+from tests.mavlink_client import command as _command  # noqa: E402
+from tests.mavlink_client import udp_port as _udp_port  # noqa: E402
 
 M = mavutil.mavlink
-NAN = float("nan")
 DL_LOSS_T, FAIL_ACT_T = 5, 1.0
-
-
-def _udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _drain(m):
-    while m.recv_match(blocking=False) is not None:
-        pass
-
-
-def _command(m, cmd, *params, timeout_s=5.0):
-    _drain(m)
-    m.mav.command_long_send(1, 1, cmd, 0, *(list(params) + [NAN] * (7 - len(params))))
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        ack = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
-        if ack is not None and ack.command == cmd:
-            return ack.result
-    raise AssertionError(f"no COMMAND_ACK for {cmd}")
 
 
 def _mode(hb) -> tuple[int, int]:

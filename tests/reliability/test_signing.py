@@ -18,6 +18,7 @@ import pytest
 
 from bench.sitl_pair import ROOT, Pair, last_json, wait_for_line
 from protocols import mavlink as mav
+from tests.mavlink_client import udp_port  # noqa: E402
 
 M = mav.mavlink
 PASSPHRASE = "correct horse battery staple"
@@ -25,12 +26,6 @@ KEY = hashlib.sha256(PASSPHRASE.encode()).digest()  # the file holds it: MAVProx
 WRONG = b"\x42" * 32
 ARM, PREARM = M.MAV_CMD_COMPONENT_ARM_DISARM, 268435456
 EPOCH_2015 = 1420070400
-
-
-def udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def gs(*argv, timeout=60.0) -> subprocess.CompletedProcess:
