@@ -90,8 +90,14 @@ def _first_reply(session, key, msg, cls, timeout_s=15.0):
 def test_payload_and_reset_queries_over_zenoh():
     import zenoh
 
-    with _slow_pair("--no-payload", record=False) as pair:
+    with _slow_pair("--no-payload", record=True) as pair:
         wait_for_line(pair.log_dir / "sitl.err", "flight stack connected", 60, pair.sitl)
+        # Flying, not still at the first sample: a reset at t = 0 would not send time back,
+        # and the flight stack's reset below would never come.
+        end = time.monotonic() + 30
+        while not (pair.recorder.truth and pair.recorder.truth[-1].t > 0.2):
+            assert time.monotonic() < end, "the pair never got going"
+            time.sleep(0.05)
         with zenoh.open(zl.make_config(listen=None, connect=[pair.endpoint])) as s:
             key = zl.key(1, zl.SIM_PAYLOAD)
             rep = _first_reply(s, key, msgs.PayloadRequest(0.2, 0.5, (0.1, -0.1)),
