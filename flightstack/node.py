@@ -2,7 +2,7 @@
 
 It connects to the simulator's HIL server (retrying until it is there) and
 runs the controller on the simulator's sample timestamps, never the wall
-clock: each ODOMETRY (the last message of a sample) triggers one controller
+clock: each ODOMETRY (the sample's trigger) triggers one controller
 step, answered at once by HIL_ACTUATOR_CONTROLS with the same ``time_usec``.
 HIL_SENSOR (IMU) and HIL_STATE_QUATERNION (ground truth) are CRC-checked
 and kept raw, not used for control. Time going backwards (a simulator reset) resets the
@@ -23,7 +23,6 @@ import dataclasses
 import gc
 import json
 import logging
-import select
 import socket
 import threading
 import time
@@ -37,12 +36,14 @@ from flightstack.params import FlightParams
 from protocols import mavlink as mav
 from protocols import messages as msgs
 from protocols import zenoh_link as zl
+from protocols.wait import Waiter
 
 log = logging.getLogger("flightstack")
 
 EXIT_SIM_LOST = 3
 LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 AUTOPILOT_COMPONENT = 1
+SPIN_S = 1e-3  # longest poll for the next sample (protocols.wait)
 
 
 @dataclass(frozen=True, slots=True)
@@ -230,14 +231,16 @@ class FlightNode:
             self.stats.status_published += 1
 
     def _serve(self, conn: socket.socket) -> str:
+        # Polls for the next sample only while samples come faster than SPIN_S apart
+        # (an unpaced lockstep simulator); at real-time pacing it blocks.
+        waiter = Waiter(conn, SPIN_S)
         while not self.stop.is_set():
-            r, _, _ = select.select([conn], [], [], 0.5)
-            if not r:
-                continue
             try:
-                data = conn.recv(65536)
+                data = waiter.recv(0.5)
             except OSError:
                 return "lost"
+            if data is None:
+                continue
             if not data:
                 return "lost"
             t_busy = time.perf_counter()

@@ -9,11 +9,10 @@ the same seed gives the same samples.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from protocols.rotation import quat_exp, quat_mul, quat_to_rot
 
 from .config import SensorParams
 
@@ -28,10 +27,26 @@ class SensorSample:
     accel_B: np.ndarray  # specific force, m/s^2
 
 
+_BLOCK = 512  # samples of noise drawn at a time (the same stream as 15 at a time)
+
+
 class Sensors:
     def __init__(self, params: SensorParams, seed: int):
         self.params = params
         self.rng = np.random.default_rng(seed)
+        self._noise: list[list[float]] = []
+        self._next = 0
+
+    def _draw(self) -> list[float]:
+        """The next 15 standard normals. Drawn _BLOCK samples at a time: numpy's
+        Generator fills sequentially, so the stream is the one 15-at-a-time draws give
+        (tests/unit/test_sensors.py checks it)."""
+        if self._next == len(self._noise):
+            self._noise = self.rng.standard_normal((_BLOCK, 15)).tolist()
+            self._next = 0
+        n = self._noise[self._next]
+        self._next += 1
+        return n
 
     def sample(
         self,
@@ -43,16 +58,41 @@ class Sensors:
         a_W: np.ndarray,
         g: float,
     ) -> SensorSample:
+        """One sample; the vectors are numpy arrays, computed in plain floats (a few
+        3-vectors: about 5x faster than numpy calls)."""
         s = self.params
-        n = self.rng.standard_normal(15)
-        dtheta = s.sigma_theta_rad * n[6:9]
-        q = quat_mul(q_WB, quat_exp(dtheta))
-        f_B = quat_to_rot(q_WB).T @ (a_W - np.array([0.0, 0.0, -g]))
+        n = self._draw()
+        w, x, y, z = q_WB.tolist()
+        # q_meas = q (x) Exp(dtheta), dtheta = sigma_theta n[6:9] (Sola 2017, eq. 101)
+        st = s.sigma_theta_rad
+        d0, d1, d2 = st * n[6], st * n[7], st * n[8]
+        ang = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        if ang < 1e-12:
+            k = 1.0 / math.sqrt(1.0 + 0.25 * ang * ang)
+            ew, ex, ey, ez = k, 0.5 * k * d0, 0.5 * k * d1, 0.5 * k * d2
+        else:
+            k = math.sin(0.5 * ang) / ang
+            ew, ex, ey, ez = math.cos(0.5 * ang), k * d0, k * d1, k * d2
+        qw = w * ew - x * ex - y * ey - z * ez
+        qx = w * ex + x * ew + y * ez - z * ey
+        qy = w * ey - x * ez + y * ew + z * ex
+        qz = w * ez + x * ey - y * ex + z * ew
+        qn = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        # f_B = R_WB^T (a_W - g_W) + n_a, g_W = [0, 0, -g]
+        a0, a1, a2 = a_W.tolist()
+        a2 += g
+        f0 = (1 - 2 * (y * y + z * z)) * a0 + 2 * (x * y + w * z) * a1 + 2 * (x * z - w * y) * a2
+        f1 = 2 * (x * y - w * z) * a0 + (1 - 2 * (x * x + z * z)) * a1 + 2 * (y * z + w * x) * a2
+        f2 = 2 * (x * z + w * y) * a0 + 2 * (y * z - w * x) * a1 + (1 - 2 * (x * x + y * y)) * a2
+        sp, sv, so, sa = s.sigma_p_m, s.sigma_v_m_s, s.sigma_omega_rad_s, s.sigma_accel_m_s2
+        p0, p1, p2 = p_W.tolist()
+        v0, v1, v2 = v_W.tolist()
+        w0, w1, w2 = omega_B.tolist()
         return SensorSample(
             t=t,
-            p_W=p_W + s.sigma_p_m * n[0:3],
-            q_WB=q / np.linalg.norm(q),
-            v_W=v_W + s.sigma_v_m_s * n[3:6],
-            omega_B=omega_B + s.sigma_omega_rad_s * n[9:12],
-            accel_B=f_B + s.sigma_accel_m_s2 * n[12:15],
+            p_W=np.array((p0 + sp * n[0], p1 + sp * n[1], p2 + sp * n[2])),
+            q_WB=np.array((qw * qn, qx * qn, qy * qn, qz * qn)),
+            v_W=np.array((v0 + sv * n[3], v1 + sv * n[4], v2 + sv * n[5])),
+            omega_B=np.array((w0 + so * n[9], w1 + so * n[10], w2 + so * n[11])),
+            accel_B=np.array((f0 + sa * n[12], f1 + sa * n[13], f2 + sa * n[14])),
         )

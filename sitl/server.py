@@ -2,9 +2,11 @@
 
 As PX4 SITL: the simulator listens on TCP 127.0.0.1:4560+I and the flight
 stack connects. Every sample (500 Hz) the simulator sends, stamped with the
-sim ``time_usec``: HIL_SENSOR (IMU), HIL_STATE_QUATERNION (ground truth) and
-ODOMETRY last (the noisy motion-capture state the controller uses, which is
-also the flight stack's trigger). It receives HIL_ACTUATOR_CONTROLS.
+sim ``time_usec``: HIL_SENSOR (IMU) and ODOMETRY (the noisy motion-capture
+state the controller uses, which is also the flight stack's trigger), then
+HIL_STATE_QUATERNION (ground truth, which the flight stack only keeps; sent
+after the trigger, its encoding overlaps with the flight stack's step). It
+receives HIL_ACTUATOR_CONTROLS.
 
 * Lockstep (default): physics advances past a sample only once the actuator
   message answering that sample (same ``time_usec``) has arrived, so a run is
@@ -41,6 +43,7 @@ import numpy as np
 from protocols import mavlink as mav
 from protocols import messages as msgs
 from protocols import zenoh_link as zl
+from protocols.wait import Waiter
 
 from .airframe import Airframe
 from .config import SimParams
@@ -52,6 +55,7 @@ log = logging.getLogger("sitl")
 
 HIL_PORT_BASE = 4560
 SIM_COMPONENT = 1  # the simulator's MAVLink component id on the HIL link
+SPIN_S = 2e-3  # longest poll for an answer in unpaced lockstep (protocols.wait)
 MAX_EVENTS = 1000  # payload/reset events kept for the summary (a query flood stays bounded)
 
 
@@ -215,16 +219,23 @@ class SimServer:
 
     # -- HIL --------------------------------------------------------------
     def _sample_bytes(self) -> tuple[int, bytes]:
+        """HIL_SENSOR and ODOMETRY of the current sample (the flight stack's trigger)."""
         s = self.sim.sample()
-        tr = self.sim.truth()
         t_usec = round(s.t * 1e6)
         link = self._link
         data = b"".join((
             link.encode(mav.hil_sensor(t_usec, s.accel_B, s.omega_B, s.q_WB, s.p_W[2])),
-            link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W, tr.omega_B)),
             link.encode(mav.odometry(t_usec, s.p_W, s.q_WB, s.v_W, s.omega_B)),
         ))
         return t_usec, data
+
+    def _truth_bytes(self, t_usec: int) -> bytes:
+        """HIL_STATE_QUATERNION (ground truth) of the current sample. It goes out after
+        the ODOMETRY: the flight stack only keeps it, so building it overlaps with the
+        flight stack's step instead of delaying the sample."""
+        tr = self.sim.truth()
+        return self._link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W,
+                                                          tr.omega_B))
 
     def _take_commands(self, messages, t_usec: int) -> bool:
         """Apply actuator messages; True when one answers sample t_usec."""
@@ -252,6 +263,9 @@ class SimServer:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setblocking(False)
         rd = self._link
+        # Unpaced lockstep polls for the answer (the flight stack answers in well under
+        # a millisecond); paced runs block, leaving the cores to the rest.
+        waiter = Waiter(conn, SPIN_S if self.lockstep and not math.isfinite(self.speed) else 0.0)
         wall0 = time.perf_counter()
         sim0 = self.sim.t
         paced = math.isfinite(self.speed)
@@ -271,9 +285,12 @@ class SimServer:
                     fresh = True
             try:
                 conn.sendall(data)
+                with self._lock:  # after the trigger: it overlaps with the flight stack's step
+                    truth = self._truth_bytes(t_usec)
+                conn.sendall(truth)
             except OSError:
                 return "flight stack disconnected"
-            if fresh:  # after the send: it overlaps with the flight stack's step
+            if fresh:
                 with self._lock:
                     self._publish_truth()
             self.stats.samples += 1
@@ -282,13 +299,12 @@ class SimServer:
                 while not answered:
                     if self.stop.is_set():
                         return "stopped"
-                    r, _, _ = select.select([conn], [], [], 0.5)
-                    if not r:
-                        continue
                     try:
-                        data_in = conn.recv(65536)
+                        data_in = waiter.recv(0.5)
                     except OSError:
                         return "flight stack disconnected"
+                    if data_in is None:
+                        continue
                     if not data_in:
                         return "flight stack disconnected"
                     answered = self._take_commands(rd.feed(data_in), t_usec)

@@ -167,9 +167,11 @@ class Simulation:
     # -- stepping ---------------------------------------------------------
     def set_command(self, u_rotor_N: np.ndarray) -> None:
         """Hold rotor thrust commands (N), clipped to the rotor's range; NaN -> minimum."""
-        u = np.asarray(u_rotor_N, dtype=float)
-        u = np.where(np.isfinite(u), u, self.airframe.f_min_N)
-        self.stepper.u[:] = np.clip(u, self.airframe.f_min_N, self.airframe.f_max_N)
+        lo, hi = self.airframe.f_min_N, self.airframe.f_max_N
+        u = self.stepper.u
+        for i, x in enumerate(np.asarray(u_rotor_N, dtype=float).tolist()):
+            # NaN fails both comparisons: it becomes lo, as -inf does; +inf becomes hi
+            u[i] = hi if x >= hi else (x if x > lo else lo)
 
     def step(self) -> None:
         """One physics step, then the payload events that fall at its end."""

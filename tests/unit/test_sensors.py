@@ -67,3 +67,28 @@ def test_same_seed_gives_identical_samples():
     a, b, c = _run(11), _run(11), _run(12)
     assert np.array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+def _reference_sample(n, t, p, q, v, w, a, g):
+    """The sensor model with numpy (the float code's oracle), from 15 normals n."""
+    q_m = quat_mul(q, quat_exp(S.sigma_theta_rad * n[6:9]))
+    f_B = quat_to_rot(q).T @ (a - np.array([0.0, 0.0, -g]))
+    return np.concatenate([p + S.sigma_p_m * n[0:3], q_m / np.linalg.norm(q_m),
+                           v + S.sigma_v_m_s * n[3:6], w + S.sigma_omega_rad_s * n[9:12],
+                           f_B + S.sigma_accel_m_s2 * n[12:15]])
+
+
+def test_samples_match_the_numpy_model_on_the_15_at_a_time_stream():
+    # The noise is drawn in blocks; the stream must be the one 15-at-a-time draws give,
+    # across block boundaries, and the float arithmetic must be the numpy model's.
+    sens, ref_rng, r = Sensors(S, 11), np.random.default_rng(11), np.random.default_rng(2)
+    worst = 0.0
+    for i in range(1300):  # > 2 blocks
+        q = r.standard_normal(4)
+        q /= np.linalg.norm(q)
+        p, v, w, a = (r.standard_normal(3) for _ in range(4))
+        s = sens.sample(i * 0.002, p, q, v, w, a, G0)
+        got = np.concatenate([s.p_W, s.q_WB, s.v_W, s.omega_B, s.accel_B])
+        want = _reference_sample(ref_rng.standard_normal(15), i * 0.002, p, q, v, w, a, G0)
+        worst = max(worst, float(np.abs(got - want).max()))
+    assert worst < 1e-12
