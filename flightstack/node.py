@@ -125,12 +125,17 @@ class FlightNode:
         self.stop = threading.Event()
         # The controller needs only ODOMETRY; the IMU and the ground truth are checked
         # and kept raw (unpacking them would cost ~50 us a sample on the critical path).
-        self.link = mav.Link(sysid, AUTOPILOT_COMPONENT, lazy_ids=frozenset({
-            mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
-            mav.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}))
+        self.link = self._new_link()
         self._last_t = -1.0
         self._status_seq = 0
         self._pub = None
+
+    def _new_link(self) -> mav.Link:
+        # ODOMETRY and HIL_ACTUATOR_CONTROLS by the fast wire layouts (protocols.mavlink).
+        lazy = frozenset({mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
+                          mav.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+        return mav.Link(self.sysid, AUTOPILOT_COMPONENT, lazy_ids=lazy,
+                        fast_ids=mav.FAST_IDS_HIL - lazy)
 
     def _connect(self) -> socket.socket | None:
         t0 = time.monotonic()
@@ -155,7 +160,7 @@ class FlightNode:
 
     def _sim_lost(self) -> None:
         """Forget the lost simulator: a fresh framer, the vehicle disarmed and told."""
-        self.link = mav.Link(self.sysid, AUTOPILOT_COMPONENT, lazy_ids=self.link.lazy_ids)
+        self.link = self._new_link()
         self._last_t = -1.0
         self.controller.reset()
         self.controller.prepare(0.0)

@@ -53,11 +53,14 @@ returned; authenticated messages have ``get_signed()`` true.
 
 from __future__ import annotations
 
+import collections
 import importlib
 import math
 import os
+import struct
 from typing import NamedTuple
 
+import fastcrc
 import numpy as np
 
 from . import frames, signing
@@ -490,6 +493,86 @@ _SIGNED_OK = signing.ACCEPTED_SIGNED
 _LAZY = object()  # marker: a valid frame kept raw (Link.lazy_ids)
 
 
+
+# --- fast wire layouts --------------------------------------------------------------------
+#
+# The HIL link carries four messages 500 times a second each way, and pymavlink's
+# object-per-frame path (header object, bytearray copies, CRC object) cost about
+# 10 us per frame, a large share of a lockstep sample. For the ids a Link is
+# given as ``fast_ids`` the frame is packed straight from the message's fields
+# with the message's own ``struct`` layout, and parsed into a light, immutable
+# record (:class:`FastMessage`: the pymavlink field names, ``get_msgId`` and
+# ``get_type``). The bytes are those pymavlink sends (MAVLink 2, trailing zero
+# bytes of the payload dropped, CRC with CRC_EXTRA: tests/unit/test_mavlink_fast.py
+# compares them byte for byte).
+
+FAST_IDS_HIL = frozenset({
+    mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
+})
+
+_crc16 = fastcrc.crc16.mcrf4xx  # CRC-16/MCRF4XX, the MAVLink X.25 CRC
+_HEADER2 = struct.Struct("<BBBBBBBHB")
+
+
+class FastMessage(tuple):
+    """Base of the records the fast parser returns (a named tuple per message type)."""
+
+    __slots__ = ()
+    _id = -1
+    _name = ""
+
+    def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._id
+
+    def get_type(self) -> str:
+        return self._name
+
+    def get_signed(self) -> bool:
+        return False
+
+
+class _Layout:
+    """One message type's wire layout: pack from a message, parse into a FastMessage."""
+
+    def __init__(self, cls):
+        fmt = cls.unpacker.format
+        if "s" in fmt or "c" in fmt:
+            raise ValueError(f"{cls.msgname}: char fields have no fast layout")
+        self.id = cls.id
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.size = cls.unpacker.size
+        self.unpack = cls.unpacker.unpack
+        # Wire order (ordered_fieldnames, arrays flattened) <-> constructor order.
+        wire, pos = {}, 0
+        for name, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
+            wire[name] = (pos, n)
+            pos += n or 1
+        record = collections.namedtuple(cls.msgname, cls.fieldnames)
+        self.type = type(cls.msgname, (record, FastMessage),
+                         {"__slots__": (), "_id": cls.id, "_name": cls.msgname})
+        get = ", ".join(f"*m.{f}" if n else f"m.{f}"
+                        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))
+        put = ", ".join(f"v[{wire[f][0]}:{wire[f][0] + wire[f][1]}]" if wire[f][1]
+                        else f"v[{wire[f][0]}]" for f in cls.fieldnames)
+        # Generated once per type from pymavlink's metadata (as namedtuple does).
+        self.payload = eval(f"lambda m: _pack({get})", {"_pack": cls.unpacker.pack})  # noqa: S307
+        self.record = eval(f"lambda v: _new(_T, ({put},))",  # noqa: S307
+                           {"_new": tuple.__new__, "_T": self.type})
+
+
+_LAYOUTS: dict[int, _Layout] = {}
+
+
+def _layout(msg_id: int) -> _Layout:
+    lay = _LAYOUTS.get(msg_id)
+    if lay is None:
+        lay = _LAYOUTS[msg_id] = _Layout(_MAP[msg_id])
+    return lay
+
+
 class Link:
     """MAVLink 2 encoder and robust stream decoder for one byte pipe.
 
@@ -503,7 +586,8 @@ class Link:
     """
 
     def __init__(self, src_system: int, src_component: int, pipe=None,
-                 lazy_ids: frozenset[int] = frozenset(), signer=None, verifier=None):
+                 lazy_ids: frozenset[int] = frozenset(), signer=None, verifier=None,
+                 fast_ids: frozenset[int] = frozenset()):
         if not (0 <= src_system <= 255 and 0 <= src_component <= 255):
             raise ValueError(f"system/component ids must be 0..255, got {src_system}, "
                              f"{src_component}")
@@ -515,6 +599,12 @@ class Link:
         # kept as bytes in ``raw`` and unpacked only on demand (``decode_raw``).
         self.lazy_ids = frozenset(lazy_ids)
         self.raw: dict[int, bytes] = {}
+        # Message ids packed and parsed by their fast layout (see above); parsed into
+        # FastMessage records, and only on a link without signing.
+        self.fast_ids = frozenset(fast_ids)
+        self._fast = {i: _layout(i) for i in self.fast_ids}
+        self._fast_rx = self._fast if verifier is None else {}
+        self._fast_tx = self._fast if signer is None else {}
         self.frames_ok = 0
         self.bad_bytes = 0
         self.bad_frames = 0
@@ -540,6 +630,9 @@ class Link:
     # sending
 
     def encode(self, msg) -> bytes:
+        lay = self._fast_tx.get(msg.id) if self._fast_tx else None
+        if lay is not None:
+            return self._encode_fast(lay, msg)
         tx = self._tx
         if tx is not self.mav:
             tx.seq = self.mav.seq
@@ -552,6 +645,23 @@ class Link:
         self.mav.total_packets_sent += 1
         self.bytes_out += len(buf)
         return buf
+
+    def _encode_fast(self, lay: _Layout, msg) -> bytes:
+        try:
+            payload = lay.payload(msg)
+        except (struct.error, TypeError) as exc:
+            raise ValueError(f"cannot pack {msg.get_type()}: {exc}") from exc
+        payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 payload truncation
+        mav = self.mav
+        msg_id = lay.id
+        frame = _HEADER2.pack(_STX2, len(payload), 0, 0, mav.seq, mav.srcSystem,
+                              mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + payload
+        crc = _crc16(lay.crc_extra, _crc16(frame[1:]))
+        frame += crc.to_bytes(2, "little")
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        self.bytes_out += len(frame)
+        return frame
 
     def send(self, msg) -> None:
         self.pipe.sendall(self.encode(msg))
@@ -630,22 +740,34 @@ class Link:
         return len(self._buf)
 
     def _decode(self, buf: bytearray, pos: int, flen: int):
-        if self.lazy_ids and buf[pos] == _STX2:
+        if (self.lazy_ids or self._fast_rx) and buf[pos] == _STX2:
             msg_id = buf[pos + 7] | (buf[pos + 8] << 8) | (buf[pos + 9] << 16)
             if msg_id in self.lazy_ids:
                 return self._check_lazy(buf, pos, flen, msg_id)
+            lay = self._fast_rx.get(msg_id)
+            if lay is not None and not buf[pos + 2]:  # unsigned: signed ones go the long way
+                return self._decode_fast(lay, buf, pos)
         try:
             return self.mav.decode(buf[pos:pos + flen])
         except Exception:  # noqa: BLE001 - any failure is a bad frame, counted by the caller
             return None
 
+    @staticmethod
+    def _decode_fast(lay: _Layout, buf: bytearray, pos: int):
+        """CRC-check and parse one unsigned frame of a fast id (None when the CRC fails)."""
+        end = pos + _HDR2 + buf[pos + 1]
+        if _crc16(lay.crc_extra, _crc16(buf[pos + 1:end])) != buf[end] | (buf[end + 1] << 8):
+            return None
+        payload = bytes(buf[pos + _HDR2:end])
+        if len(payload) < lay.size:  # MAVLink 2 truncation: the dropped bytes were zeros
+            payload += bytes(lay.size - len(payload))
+        return lay.record(lay.unpack(payload))
+
     def _check_lazy(self, buf: bytearray, pos: int, flen: int, msg_id: int):
         """CRC-check a lazy frame; keep it raw. Returns a marker (not None) when valid."""
-        mlen = buf[pos + 1]
-        end = pos + _HDR2 + mlen
-        crc = mavlink.x25crc(buf[pos + 1:end])
-        crc.accumulate(bytes((_MAP[msg_id].crc_extra,)))
-        if crc.crc != (buf[end] | (buf[end + 1] << 8)):
+        end = pos + _HDR2 + buf[pos + 1]
+        crc = _crc16(bytes((_MAP[msg_id].crc_extra,)), _crc16(buf[pos + 1:end]))
+        if crc != (buf[end] | (buf[end + 1] << 8)):
             return None
         self.raw[msg_id] = bytes(buf[pos:pos + flen])
         return _LAZY

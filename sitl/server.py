@@ -117,7 +117,7 @@ class SimServer:
         self.stats = ServerStats()
         self.stop = threading.Event()
         self._lock = threading.Lock()  # guards self.sim against the zenoh callbacks
-        self._link = mav.Link(sysid, SIM_COMPONENT)
+        self._link = mav.Link(sysid, SIM_COMPONENT, fast_ids=mav.FAST_IDS_HIL)
         self._u_N = self.sim.truth().u_rotor  # held command (the scenario's trim)
         self._truth_seq = 0
         self._pub = None
