@@ -200,8 +200,19 @@ class FlightNode:
                 self.controller.prepare(t)
             self._was_armed = armed
             self.controller.set_landed(out.landed_state == LANDED_ON_GROUND or not armed)
-        u_N, st = self.controller.step(meas)
+        # The NMPC-based controllers split the step: the command first, answered at
+        # once; the status record after the answer, off the lockstep path.
+        command = getattr(self.controller, "command", None)
+        if command is not None:
+            u_N, st = command(meas), None
+        else:
+            u_N, st = self.controller.step(meas)
         dt = time.perf_counter() - t0
+        reply = self.link.encode(
+            mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
+        conn.sendall(reply)
+        if st is None:
+            st = self.controller.status()
         pop = getattr(self.controller, "pop_events", None)
         if pop is not None:
             for severity, text in pop():  # the NMPC fallback taking over or handing back
@@ -211,9 +222,6 @@ class FlightNode:
                     self.commander.report(severity, text)
         self._latest = TelemetrySample(t, od.p_W, od.q_WB, od.v_W, od.omega_B, st.p_ref_W,
                                        st.v_ref_W, u_N if armed else np.zeros(4))
-        reply = self.link.encode(
-            mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
-        conn.sendall(reply)
         self.stats.samples += 1
         self.stats.step_s_max = max(self.stats.step_s_max, dt)
         self.stats.step_s_total += dt

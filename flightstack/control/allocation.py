@@ -100,6 +100,9 @@ class Allocator:
                 M[np.ix_(F, F)] = np.linalg.inv(H[np.ix_(F, F)])
             self._Hinv_free.append(M.tolist())
         self._H_list = H.tolist()
+        self._K_unc_list = self._K_unc.tolist()
+        self._K_b_list = self._K_b.tolist()
+        self._G_list = self.G.tolist()
         self._G_pinv = np.linalg.pinv(self.G)
         self._w_hover = np.array([vehicle.mass_kg * vehicle.g_m_s2, 0.0, 0.0, 0.0])
         self._lo = np.full(4, self.f_min)
@@ -121,24 +124,27 @@ class Allocator:
 
     def allocate(self, T_a: float, tau_a_B: np.ndarray) -> AllocationOutput:
         """Rotor thrusts for the wrench [T_a, tau_a_B] (N, N m body)."""
-        w = np.empty(4)
-        w[0] = T_a
-        w[1:] = tau_a_B
-        if not np.isfinite(w).all():
+        w0 = float(T_a)
+        w1, w2, w3 = tau_a_B.tolist() if type(tau_a_B) is np.ndarray else map(float, tau_a_B)
+        wl = [w0, w1, w2, w3]
+        if not all(x - x == 0.0 for x in wl):  # NaN or inf
+            w = np.array(wl)
             w_safe = np.where(np.isfinite(w), w, self._w_hover)
             u = np.clip(self._G_pinv @ w_safe, self.f_min, self.f_max)
             return self._output(u, w, STATUS_BAD_INPUT)
-        u_unc = self._K_unc @ w  # unconstrained optimum of eq. 25
+        # unconstrained optimum of eq. 25 (plain floats: a 4x4 product)
+        ul = [k0 * w0 + k1 * w1 + k2 * w2 + k3 * w3 for k0, k1, k2, k3 in self._K_unc_list]
         if self.fast_path:
-            if u_unc.min() >= self.f_min and u_unc.max() <= self.f_max:
-                return self._output(u_unc, w, STATUS_OK)  # no bound active: the optimum
+            f_min, f_max = self.f_min, self.f_max
+            if min(ul) >= f_min and max(ul) <= f_max:
+                return self._output_floats(ul, wl, STATUS_OK)  # no bound active: the optimum
             # guess the active set from the bounds u_unc violates; keep it only if the
             # KKT conditions hold (then it is the exact optimum, no OSQP call needed)
-            b = (self._K_b @ w).tolist()
-            ul = u_unc.tolist()
-            u = self._kkt([x < self.f_min for x in ul], [x > self.f_max for x in ul], b)
+            b = [k0 * w0 + k1 * w1 + k2 * w2 + k3 * w3 for k0, k1, k2, k3 in self._K_b_list]
+            u = self._kkt([x < f_min for x in ul], [x > f_max for x in ul], b)
             if u is not None:
-                return self._output(u, w, STATUS_OK)
+                return self._output(u, np.array(wl), STATUS_OK)
+        w = np.array(wl)
         u, status = self._solve_qp(w)
         return self._output(u, w, status)
 
@@ -198,5 +204,18 @@ class Allocator:
             wrench_achieved=achieved,
             wrench_unallocated=w - achieved,
             saturated=saturated,
+            status=status,
+        )
+
+    def _output_floats(self, ul: list[float], wl: list[float], status: int) -> AllocationOutput:
+        """_output for float lists (the usual sample: the unconstrained optimum)."""
+        u0, u1, u2, u3 = ul
+        ach = [g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 for g0, g1, g2, g3 in self._G_list]
+        lo, hi = self.f_min + _SAT_TOL_N, self.f_max - _SAT_TOL_N
+        return AllocationOutput(
+            u=np.array(ul),
+            wrench_achieved=np.array(ach),
+            wrench_unallocated=np.array([a - b for a, b in zip(wl, ach, strict=True)]),
+            saturated=np.array([x <= lo or x >= hi for x in ul]),
             status=status,
         )

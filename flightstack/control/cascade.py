@@ -36,10 +36,10 @@ STATUS_FALLBACK = 4  # ControlStatus.nmpc_status while the hover fallback flies
 SEVERITY_CRITICAL, SEVERITY_INFO = 2, 6  # MAV_SEVERITY of the events
 
 
-def z_B_W(q: np.ndarray) -> np.ndarray:
+def z_B_W(q: np.ndarray) -> tuple[float, float, float]:
     """Third column of R_WB: the thrust direction in world axes."""
-    w, x, y, z = q
-    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    w, x, y, z = q.tolist() if type(q) is np.ndarray else q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
 
 
 class NmpcOuterLoop:
@@ -82,6 +82,27 @@ class NmpcOuterLoop:
         self.fallback_active = False
         self.fallbacks = 0  # times the hover fallback took over since the last reset
         self._events: list[tuple[int, str]] = []
+
+    def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
+        u = self.command(meas)
+        return u, self.status()
+
+    def command(self, meas: Measurement) -> np.ndarray:
+        """The rotor thrusts (N) for this sample; :meth:`status` then gives its record.
+
+        Split so that the flight stack can answer the simulator first and build the
+        record afterwards, off the lockstep path. ``step`` is the two together.
+        """
+        u, self._status_args = self._command(meas)
+        return u
+
+    def status(self) -> ControlStatus:
+        """The status record of the last :meth:`command` (call before the next one)."""
+        return self._status(*self._status_args)
+
+    def _command(self, meas: Measurement) -> tuple[np.ndarray, tuple]:
+        """(rotor thrusts, the arguments of _status for this sample)."""
+        raise NotImplementedError
 
     def pop_events(self) -> list[tuple[int, str]]:
         """(MAV_SEVERITY, text) of fallback changes since the last call, for STATUSTEXT."""
@@ -229,7 +250,7 @@ class DcaCascade(NmpcOuterLoop):
         self.thrust.reset()
         self.rate.reset()
 
-    def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
+    def _command(self, meas: Measurement) -> tuple[np.ndarray, tuple]:
         ran = self._outer(meas)
         dt = self.inner_dt
         if self._landed:  # k_t = k_t_init, gamma = gamma_0, reference models on the state
@@ -240,5 +261,5 @@ class DcaCascade(NmpcOuterLoop):
         rt = self.rate.step(self._omega_d, meas.omega_B, dt,
                             freeze=self._landed or not self.adapt_rate)
         al = self.alloc.allocate(th.T_a, rt.tau_a_B)
-        return al.u, self._status(meas, al, ran, th.T_a, rt.tau_a_B, th.k_t, rt.gamma,
-                                  th.e_v_W, rt.e_omega_B)
+        return al.u, (meas, al, ran, th.T_a, rt.tau_a_B, th.k_t, rt.gamma, th.e_v_W,
+                      rt.e_omega_B)

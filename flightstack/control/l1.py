@@ -91,7 +91,7 @@ import numpy as np
 from flightstack.params import FlightParams, L1Params, VehicleParams
 from protocols.rotation import quat_to_rot
 
-from .base import NAN8, ControlStatus
+from .base import NAN8
 from .cascade import NmpcOuterLoop
 from .types import Measurement
 
@@ -222,7 +222,7 @@ class L1Nmpc(NmpcOuterLoop):
         super().reset()
         self.l1.reset()
 
-    def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:
+    def _command(self, meas: Measurement) -> tuple[np.ndarray, tuple]:
         ran = self._outer(meas)
         dt = self.inner_dt
         omega = np.asarray(meas.omega_B, dtype=float)
@@ -235,5 +235,5 @@ class L1Nmpc(NmpcOuterLoop):
         al = self.alloc.allocate(w[0], w[1:])
         self.l1.set_applied(al.wrench_achieved)  # deviation 2: predict with what was sent
         # e_v = v - v_hat, e_omega = omega - omega_hat (the MRACs' "measured - model")
-        return al.u, self._status(meas, al, ran, w[0], w[1:], float("nan"), NAN8.copy(),
-                                  -lo.z_tilde[:3], -lo.z_tilde[3:])
+        return al.u, (meas, al, ran, w[0], w[1:], float("nan"), NAN8.copy(), -lo.z_tilde[:3],
+                      -lo.z_tilde[3:])

@@ -201,9 +201,6 @@ def _build_rti(p: NmpcParams, veh: VehicleParams, solver: str) -> ca.Function:
     c_min = np.concatenate([[p.T_min_N], -np.asarray(p.omega_c_max)])
     c_max = np.concatenate([[p.T_max_N], np.asarray(p.omega_c_max)])
 
-    xs, cs = SX.sym("x", NX), SX.sym("c", NU)
-    f_D = ca.Function("f_D", [xs, cs], [_rk4_step(xs, cs, h, m, g, p.sigma_rate_s)])
-
     def state_residual(x, xr):
         # eq. 13 state term ||x - x_ref||_Q^2 with, for the attitude, eq. 14:
         # vec(q (x) q_ref^-1)^T Q_q vec(q (x) q_ref^-1); q_ref^-1 = conj(q_ref), unit q_ref.
@@ -211,40 +208,51 @@ def _build_rti(p: NmpcParams, veh: VehicleParams, solver: str) -> ca.Function:
         e = ca.vertcat(x[0:3] - xr[0:3], q_e[1], q_e[2], q_e[3], x[7:13] - xr[7:13])
         return sQ * e
 
-    x0 = SX.sym("x0", NX)
-    X = SX.sym("X", NX, N + 1)
-    U = SX.sym("U", NU, N)
-    XR = SX.sym("XR", NX, N + 1)
-    UR = SX.sym("UR", NU, N)
-    Xs = ca.horzcat(x0, X[:, 1:])  # node 0 is the measurement (x_0 = x_init, eq. 13)
-
-    w, res, gap, lbw, ubw = [], [], [], [], []
-    for k in range(N):
-        w += [U[:, k], X[:, k + 1]]
-        if k > 0:  # the k = 0 state term is constant (x_0 fixed)
-            res.append(state_residual(Xs[:, k], XR[:, k]))
-        res.append(sR * (U[:, k] - UR[:, k]))  # eq. 13 input term ||c - c_ref||_R^2
-        gap.append(f_D(Xs[:, k], U[:, k]) - Xs[:, k + 1])  # x_{k+1} = f_D(x_k, c_k)
-        lbw += [c_min - U[:, k], -np.inf * SX.ones(NX)]  # c_d in [c_min, c_max]
-        ubw += [c_max - U[:, k], np.inf * SX.ones(NX)]
-    res.append(state_residual(Xs[:, N], XR[:, N]))  # terminal ||x_N - x_ref,N||_Q^2
-    w, res, gap = ca.vertcat(*w), ca.vertcat(*res), ca.vertcat(*gap)
-    nw, ng = w.numel(), gap.numel()
-
-    J = ca.jacobian(res, w)
-    H = ca.mtimes(J.T, J) + _HESS_REG * SX.eye(nw)  # Gauss-Newton Hessian
-    grad = ca.mtimes(J.T, res)
-    A = ca.jacobian(gap, w)
-    lin = ca.Function(
-        "nmpc_lin", [x0, X, U, XR, UR], [H, grad, A, -gap, ca.vertcat(*lbw), ca.vertcat(*ubw)]
-    )
-
-    qp = ca.conic("nmpc_qp", solver, {"h": H.sparsity(), "a": A.sparsity()},
-                  _qp_options(solver, N))
+    # The linearisation is assembled from per-stage SX functions called from MX, so
+    # the generated code holds each stage once: the horizon unrolled as one SX
+    # function was 0.8 MB of machine code, and between two NMPC samples (10 ms of
+    # other work) it fell out of the cache: 74 us a call cold against 16 us warm.
+    xs, cs, xr = SX.sym("x", NX), SX.sym("c", NU), SX.sym("xr", NX)
+    fk = _rk4_step(xs, cs, h, m, g, p.sigma_rate_s)  # f_D of eq. 13
+    dyn = ca.Function("nmpc_dyn", [xs, cs], [fk, ca.jacobian(fk, xs), ca.jacobian(fk, cs)])
+    r_x = state_residual(xs, xr)
+    J_x = ca.jacobian(r_x, xs)
+    # Gauss-Newton block of a node's state term: J^T J and the gradient J^T r.
+    cost_x = ca.Function("nmpc_cost_x", [xs, xr], [ca.mtimes(J_x.T, J_x), ca.mtimes(J_x.T, r_x)])
+    R_u = ca.DM(np.diag(sR * sR))  # the input term's Hessian block (constant, diagonal)
 
     x0m, Xm, Um = MX.sym("x0", NX), MX.sym("X", NX, N + 1), MX.sym("U", NU, N)
     XRm, URm = MX.sym("XR", NX, N + 1), MX.sym("UR", NU, N)
-    Hm, gm, Am, bm, lbm, ubm = lin(x0m, Xm, Um, XRm, URm)
+    # w = [u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N] (x_0 = x_init is the measurement, eq. 13)
+    nw, ng = N * (NU + NX), N * NX
+    h_blocks, grad, gap, a_rows, lbw, ubw = [], [], [], [], [], []
+    neg_I = -ca.DM.eye(NX)
+    for k in range(N):
+        x_k = x0m if k == 0 else Xm[:, k]
+        f, A_k, B_k = dyn(x_k, Um[:, k])
+        gap.append(f - Xm[:, k + 1])  # x_{k+1} = f_D(x_k, c_k)
+        # row k of the gap Jacobian: B_k at u_k, -I at x_{k+1}, A_k at x_k (k > 0)
+        row = [MX(NX, NU if j % 2 == 0 else NX) for j in range(2 * N)]
+        row[2 * k], row[2 * k + 1] = B_k, MX(neg_I)
+        if k > 0:
+            row[2 * k - 1] = A_k
+        a_rows.append(row)
+        # eq. 13 input term ||c - c_ref||_R^2 and state term of node k + 1 (node 0 is
+        # constant; node N is the terminal term)
+        H_x, g_x = cost_x(Xm[:, k + 1], XRm[:, k + 1])
+        h_blocks += [MX(R_u), H_x]
+        grad += [ca.mtimes(R_u, Um[:, k] - URm[:, k]), g_x]
+        lbw += [c_min - Um[:, k], MX(ca.DM.ones(NX) * -np.inf)]  # c_d in [c_min, c_max]
+        ubw += [c_max - Um[:, k], MX(ca.DM.ones(NX) * np.inf)]
+    Hm = ca.diagcat(*h_blocks) + _HESS_REG * MX.eye(nw)  # Gauss-Newton Hessian
+    gm = ca.vertcat(*grad)
+    Am = ca.blockcat(a_rows)
+    bm = -ca.vertcat(*gap)
+    lbm, ubm = ca.vertcat(*lbw), ca.vertcat(*ubw)
+
+    qp = ca.conic("nmpc_qp", solver, {"h": Hm.sparsity(), "a": Am.sparsity()},
+                  _qp_options(solver, N))
+
     # Every input and output of the conic is connected: the HPIPM interface of
     # casadi 3.8 dereferences them unconditionally.
     sol = qp(h=Hm, g=gm, a=Am, lba=bm, uba=bm, lbx=lbm, ubx=ubm,

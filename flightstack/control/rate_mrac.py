@@ -72,6 +72,7 @@ the state update.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,8 +123,13 @@ class RateMrac:
         self.gamma_min = np.asarray(params.gamma_min, dtype=float)
         self.gamma_max = np.asarray(params.gamma_max, dtype=float)
         self._dt = None  # step of the cached reference-model factors
+        # the same, as float lists for the per-sample arithmetic
+        self._K, self._K_p = self.K_omega.tolist(), self.K_p.tolist()
+        self._Gamma = self.Gamma_omega.tolist()
+        self._g_min, self._g_max = self.gamma_min.tolist(), self.gamma_max.tolist()
         # gamma_0: the nominal vehicle, no CoM offset (deviation 1 above)
         self.gamma_0 = gamma_of(vehicle.J_B)
+        self._gamma_0 = self.gamma_0.tolist()
         if np.any(self.gamma_0 < self.gamma_min) or np.any(self.gamma_0 > self.gamma_max):
             raise ValueError("rate_mrac: the nominal gamma_0 lies outside [gamma_min, gamma_max]")
         self.reset()
@@ -147,37 +153,56 @@ class RateMrac:
         Returns tau_a with gamma held over [t, t + dt), then advances omega_m and,
         unless freeze, gamma to t + dt.
         """
-        omega_d_B = np.asarray(omega_d_B, dtype=float)
-        omega_B = np.asarray(omega_B, dtype=float)
-        finite = bool(np.isfinite(omega_d_B).all() and np.isfinite(omega_B).all())
+        # Plain floats (numpy calls on 3- and 8-vectors cost more than the arithmetic);
+        # varphi^T and varphi are written out from eq. 21's matrix (varphi_T above).
+        d0, d1, d2 = _floats3(omega_d_B)
+        w0, w1, w2 = _floats3(omega_B)
+        finite = all(x - x == 0.0 for x in (d0, d1, d2, w0, w1, w2))  # NaN/inf give NaN
         if not self._started and finite:
-            self.omega_m_B = omega_B.copy()  # start on the measured rate: e_omega = 0
+            self.omega_m_B = np.array((w0, w1, w2))  # start on the measured rate: e_omega = 0
             self._started = True
 
         omega_m_B = self.omega_m_B
-        gamma = self.gamma_0 + self.delta_gamma
-        e_omega_B = omega_B - omega_m_B  # e_omega = omega - omega_m
-        phi = self.K_omega * (omega_B - omega_d_B)  # eq. 21: phi = K_omega (omega - omega_d)
-        vphi_T = varphi_T(phi)
-        tau_a_B = -vphi_T @ gamma - self.K_p * e_omega_B  # eq. 23: tau_a = -varphi^T gamma - K_p e
+        m0, m1, m2 = omega_m_B.tolist()
+        g0 = self._gamma_0
+        dg = self.delta_gamma.tolist()
+        gamma = [a + b for a, b in zip(g0, dg, strict=True)]
+        e0, e1, e2 = w0 - m0, w1 - m1, w2 - m2  # e_omega = omega - omega_m
+        K0, K1, K2 = self._K
+        p1, p2, p3 = K0 * (w0 - d0), K1 * (w1 - d1), K2 * (w2 - d2)  # eq. 21: phi
+        J11, J22, J33, J12, J23, J13, t1, t2 = gamma
+        Kp0, Kp1, Kp2 = self._K_p
+        # eq. 23: tau_a = -varphi^T gamma - K_p e_omega
+        tau = (-(p1 * J11 + p2 * J12 + p3 * J13 + t1) - Kp0 * e0,
+               -(p2 * J22 + p1 * J12 + p3 * J23 + t2) - Kp1 * e1,
+               -(p3 * J33 + p2 * J23 + p1 * J13) - Kp2 * e2)
 
         if finite and dt > 0.0:
             if not freeze:
                 # eq. 24 on the deviation: delta' = Gamma varphi e - mu ||e|| delta
-                decay = np.exp(-self.mu * float(np.linalg.norm(e_omega_B)) * dt)
-                delta = decay * self.delta_gamma + dt * self.Gamma_omega * (vphi_T.T @ e_omega_B)
-                # projection: gamma_min <= gamma_0 + delta <= gamma_max
-                gamma_new = np.minimum(
-                    np.maximum(self.gamma_0 + delta, self.gamma_min), self.gamma_max
-                )
-                self.delta_gamma = gamma_new - self.gamma_0
+                decay = math.exp(-self.mu * math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) * dt)
+                ve = (p1 * e0, p2 * e1, p3 * e2, p2 * e0 + p1 * e1, p3 * e1 + p2 * e2,
+                      p3 * e0 + p1 * e2, e0, e1)  # varphi e_omega
+                new = []
+                for a0, d, G, v, lo, hi in zip(g0, dg, self._Gamma, ve, self._g_min,
+                                               self._g_max, strict=True):
+                    # projection: gamma_min <= gamma_0 + delta <= gamma_max
+                    g = a0 + (decay * d + dt * G * v)
+                    new.append((hi if g > hi else (g if g > lo else lo)) - a0)
+                self.delta_gamma = np.array(new)
             # eq. 18: omega_m' = K_omega (omega_d - omega_m) + L_omega (omega - omega_m)
             if dt != self._dt:  # 1 - exp(-K dt), 1 - exp(-L dt), cached for the fixed step
                 self._dt = dt
-                self._c_K = -np.expm1(-self.K_omega * dt)
-                self._c_L = -np.expm1(-self.L_omega * dt)
-            self.omega_m_B = omega_m_B + self._c_K * (omega_d_B - omega_m_B) + self._c_L * e_omega_B
+                self._c_K = (-np.expm1(-self.K_omega * dt)).tolist()
+                self._c_L = (-np.expm1(-self.L_omega * dt)).tolist()
+            cK, cL = self._c_K, self._c_L
+            self.omega_m_B = np.array((m0 + cK[0] * (d0 - m0) + cL[0] * e0,
+                                       m1 + cK[1] * (d1 - m1) + cL[1] * e1,
+                                       m2 + cK[2] * (d2 - m2) + cL[2] * e2))
 
-        return RateMracOutput(
-            tau_a_B=tau_a_B, gamma=gamma, omega_m_B=omega_m_B, e_omega_B=e_omega_B, phi=phi
-        )
+        return RateMracOutput(tau_a_B=np.array(tau), gamma=np.array(gamma), omega_m_B=omega_m_B,
+                              e_omega_B=np.array((e0, e1, e2)), phi=np.array((p1, p2, p3)))
+
+
+def _floats3(v) -> list[float]:
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]

@@ -72,7 +72,8 @@ class ThrustMrac:
     def __init__(self, params: ThrustMracParams, vehicle: VehicleParams) -> None:
         self.params = params
         self.m = float(vehicle.mass_kg)  # nominal mass m, kg
-        self.g_W = np.array([0.0, 0.0, -float(vehicle.g_m_s2)])  # g_W = [0, 0, -g]
+        self.g = float(vehicle.g_m_s2)  # g_W = [0, 0, -g]
+        self.g_W = np.array([0.0, 0.0, -self.g])
         self.Gamma_t = float(params.Gamma_t)
         self.L_t = np.asarray(params.L_t, dtype=float)  # diagonal of L_t, 1/s
         self.k_t_min = float(params.k_t_min)
@@ -94,31 +95,45 @@ class ThrustMrac:
         Returns T_a = k_t T_d with the gain held over [t, t + dt), then advances
         k_t and v_m to t + dt.
         """
+        # Plain floats: a few 3-vectors per sample, where numpy calls cost more than the
+        # arithmetic (bench/perf.py's inner step). The same equations as written above.
         T_d = float(T_d)
-        z_B_W = np.asarray(z_B_W, dtype=float)
-        v_W = np.asarray(v_W, dtype=float)
-        finite = np.isfinite(T_d) and np.isfinite(z_B_W).all() and np.isfinite(v_W).all()
+        z0, z1, z2 = _floats3(z_B_W)
+        v0, v1, v2 = _floats3(v_W)
+        finite = _finite(T_d, z0, z1, z2, v0, v1, v2)
         if not self._started and finite:
-            self.v_m_W = v_W.copy()  # start on the measured velocity: e_v = 0
+            self.v_m_W = np.array((v0, v1, v2))  # start on the measured velocity: e_v = 0
             self._started = True
 
         k_t = self.k_t
         v_m_W = self.v_m_W
+        m0, m1, m2 = v_m_W.tolist()
         T_a = k_t * T_d  # eq. 15: T_a = k_t T_d
-        t_d_W = T_d * z_B_W  # t_d = T_d z_B, N (world)
-        e_v_W = v_W - v_m_W  # e_v = v - v_m
+        t0, t1, t2 = T_d * z0, T_d * z1, T_d * z2  # t_d = T_d z_B, N (world)
+        e0, e1, e2 = v0 - m0, v1 - m1, v2 - m2  # e_v = v - v_m
 
         if finite and dt > 0.0:
             # eq. 17: k_t' = -Gamma_t e_v^T t_d, with projection onto [k_t_min, k_t_max]
-            k_t_dot = -self.Gamma_t * float(e_v_W @ t_d_W)
+            k_t_dot = -self.Gamma_t * (e0 * t0 + e1 * t1 + e2 * t2)
             if (k_t <= self.k_t_min and k_t_dot < 0.0) or (k_t >= self.k_t_max and k_t_dot > 0.0):
                 k_t_dot = 0.0
             if not freeze:  # freeze: hold k_t, keep the reference model running
                 self.k_t = min(max(k_t + dt * k_t_dot, self.k_t_min), self.k_t_max)
             # eq. 16: v_m' = T_d z_B / m + g + L_t (v - v_m), discretised as above
-            a_m_W = t_d_W / self.m + self.g_W
             if dt != self._dt:  # 1 - exp(-L_t dt), cached for the fixed step
-                self._dt, self._c_L = dt, -np.expm1(-self.L_t * dt)
-            self.v_m_W = v_m_W + dt * a_m_W + self._c_L * e_v_W
+                self._dt, self._c_L = dt, (-np.expm1(-self.L_t * dt)).tolist()
+            c0, c1, c2 = self._c_L
+            m, g = self.m, self.g
+            self.v_m_W = np.array((m0 + dt * (t0 / m) + c0 * e0, m1 + dt * (t1 / m) + c1 * e1,
+                                   m2 + dt * (t2 / m - g) + c2 * e2))
 
-        return ThrustMracOutput(T_a=T_a, k_t=k_t, v_m_W=v_m_W, e_v_W=e_v_W)
+        return ThrustMracOutput(T_a=T_a, k_t=k_t, v_m_W=v_m_W, e_v_W=np.array((e0, e1, e2)))
+
+
+def _floats3(v) -> list[float]:
+    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+
+
+def _finite(*xs: float) -> bool:
+    """All finite (x - x is 0 for a finite x, NaN for NaN and the infinities)."""
+    return all(x - x == 0.0 for x in xs)
