@@ -630,7 +630,8 @@ class Link:
     # sending
 
     def encode(self, msg) -> bytes:
-        lay = self._fast_tx.get(msg.id) if self._fast_tx else None
+        # type(msg).id: HIL_SENSOR has a field named ``id`` (the sensor's) shadowing it
+        lay = self._fast_tx.get(type(msg).id) if self._fast_tx else None
         if lay is not None:
             return self._encode_fast(lay, msg)
         tx = self._tx

@@ -18,14 +18,19 @@ shifted by the time the reference advanced, last node duplicated; see
 QP once and takes the full step. The first call (and the first after
 :meth:`Nmpc.reset`) iterates to convergence from the reference.
 
-Implementation: the linearisation (an SX function), the QP solver (casadi
-``conic``) and the update form one casadi Function. It is called through
-``Function.buffer()`` on preallocated numpy arrays (about 4 us of Python
-overhead instead of about 40 us with DM conversion). With ``codegen`` the
-whole function is generated as C, compiled with gcc and cached per user
-(:func:`cache_dir`) under a hash of the problem and of this file; when gcc is
-missing or anything fails the uncompiled casadi function (same formulation,
-same solver options) runs instead.
+Implementation: the linearisation (per-stage SX functions assembled in MX),
+the QP solver (casadi ``conic``) and the update form one casadi Function,
+called through ``Function.buffer()`` on preallocated numpy arrays (about 4 us
+of Python overhead instead of about 40 us with DM conversion). With
+``codegen`` and HPIPM the step is instead C that hands the stage blocks to
+HPIPM directly (:mod:`flightstack.control.nmpc_hpipm`: the same QP and solver
+options without casadi's sparse assembly and per-call workspaces; 105-110 us a
+call warm and 136-146 us with the caches flushed, against 195 / 250 us for the
+generated casadi function, on the 2-core development machine). Other
+solvers generate the casadi function as C. Either is compiled with gcc and
+cached per user (:func:`cache_dir`) under a hash of the problem and of the
+source; when gcc is missing or anything fails the uncompiled casadi function
+(same formulation, same solver options) runs instead.
 
 The QP has the OCP structure [u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N] (x_0 is
 eliminated, it is the measurement) that HPIPM's Riccati-based IPM exploits.
@@ -57,6 +62,8 @@ import numpy as np
 
 from flightstack.params import NmpcParams, VehicleParams
 
+from . import nmpc_hpipm
+from .nmpc_hpipm import DirectRti
 from .types import NU, NX, ReferenceWindow
 
 log = logging.getLogger(__name__)
@@ -150,6 +157,19 @@ def _rk4_step(x: ca.SX, c: ca.SX, h: float, mass: float, g: float, sigma: float)
 # ------------------------------------------------------------------ QP construction
 
 
+def _sqrt_Q(p: NmpcParams) -> np.ndarray:
+    """Square roots of the diagonal state weights: the cost is ||r||^2, r = sqrt(Q) e."""
+    return np.sqrt(np.concatenate([p.Q_p, p.Q_q, p.Q_v, p.Q_omega]))
+
+
+def _state_residual(x, xr, sQ):
+    """eq. 13's state term ||x - x_ref||_Q^2 as ||r||^2 with, for the attitude, eq. 14:
+    vec(q (x) q_ref^-1)^T Q_q vec(q (x) q_ref^-1); q_ref^-1 = conj(q_ref), unit q_ref."""
+    q_e = quat_mul(x[3:7], [xr[3], -xr[4], -xr[5], -xr[6]])
+    e = ca.vertcat(x[0:3] - xr[0:3], q_e[1], q_e[2], q_e[3], x[7:13] - xr[7:13])
+    return sQ * e
+
+
 def _qp_options(solver: str, N: int) -> dict:
     base = {"error_on_fail": False}
     if solver == "hpipm":
@@ -196,17 +216,13 @@ def _build_rti(p: NmpcParams, veh: VehicleParams, solver: str) -> ca.Function:
     SX, MX = ca.SX, ca.MX
 
     # Square roots of the diagonal weights: the cost is ||r||^2 with r = sqrt(W) e.
-    sQ = np.sqrt(np.concatenate([p.Q_p, p.Q_q, p.Q_v, p.Q_omega]))
+    sQ = _sqrt_Q(p)
     sR = np.sqrt(np.concatenate([[p.R_T], p.R_omega]))
     c_min = np.concatenate([[p.T_min_N], -np.asarray(p.omega_c_max)])
     c_max = np.concatenate([[p.T_max_N], np.asarray(p.omega_c_max)])
 
     def state_residual(x, xr):
-        # eq. 13 state term ||x - x_ref||_Q^2 with, for the attitude, eq. 14:
-        # vec(q (x) q_ref^-1)^T Q_q vec(q (x) q_ref^-1); q_ref^-1 = conj(q_ref), unit q_ref.
-        q_e = quat_mul(x[3:7], [xr[3], -xr[4], -xr[5], -xr[6]])
-        e = ca.vertcat(x[0:3] - xr[0:3], q_e[1], q_e[2], q_e[3], x[7:13] - xr[7:13])
-        return sQ * e
+        return _state_residual(x, xr, sQ)
 
     # The linearisation is assembled from per-stage SX functions called from MX, so
     # the generated code holds each stage once: the horizon unrolled as one SX
@@ -282,9 +298,10 @@ def cache_dir() -> Path:
 
 
 def _problem_key(p: NmpcParams, veh: VehicleParams) -> str:
-    """Hash of everything the generated code depends on (this file included)."""
+    """Hash of everything the generated code depends on (this file and nmpc_hpipm included)."""
     h = hashlib.sha256()
     h.update(Path(__file__).read_bytes())
+    h.update(Path(nmpc_hpipm.__file__).read_bytes())
     h.update(ca.__version__.encode())
     h.update(repr(_CFLAGS).encode())
     for obj in (p, veh):
@@ -415,16 +432,26 @@ class Nmpc:
         self._Xo = np.zeros((N + 1, NX))
         self._Uo = np.zeros((N, NU))
         self._info = np.zeros(3)
-        self._buf, self._call = fn.buffer()
-        for i, a in enumerate((self._x0, self._Xg, self._Ug, self._XR, self._UR)):
-            self._buf.set_arg(i, memoryview(a))
-        for i, a in enumerate((self._Xo, self._Uo, self._info)):
-            self._buf.set_res(i, memoryview(a))
+        bufs = (self._x0, self._Xg, self._Ug, self._XR, self._UR, self._Xo, self._Uo,
+                self._info)
+        if isinstance(fn, Path):  # the direct HPIPM library (nmpc_hpipm)
+            direct = DirectRti(fn, *bufs)
+            self._call, self._ret = direct, direct.ret
+            self._qp_status, self._qp_iter, self._lib = direct.status, direct.iterations, direct
+        else:
+            self._buf, self._call = fn.buffer()
+            for i, a in enumerate(bufs[:5]):
+                self._buf.set_arg(i, memoryview(a))
+            for i, a in enumerate(bufs[5:]):
+                self._buf.set_res(i, memoryview(a))
+            self._ret = self._buf.ret
         self.reset()
 
     # ------------------------------------------------------------------ set-up
 
-    def _load_compiled(self, p: NmpcParams, veh: VehicleParams) -> ca.Function | None:
+    def _load_compiled(self, p: NmpcParams, veh: VehicleParams) -> ca.Function | Path | None:
+        if self.qp_solver == "hpipm":
+            return self._load_direct(p, veh)
         try:
             so = cache_dir() / f"nmpc_{self.qp_solver}_{_problem_key(p, veh)}.so"
             if not so.exists():
@@ -442,6 +469,23 @@ class Nmpc:
         self.compiled = True
         self.so_path = so
         return fn
+
+    def _load_direct(self, p: NmpcParams, veh: VehicleParams) -> Path | None:
+        """The RTI step as C calling HPIPM directly (nmpc_hpipm), compiled once."""
+        try:
+            so = cache_dir() / f"nmpc_hpipm_direct_{_problem_key(p, veh)}.so"
+            if not so.exists():
+                log.info("nmpc: compiling the RTI step (hpipm, direct) to %s", so)
+                sQ = _sqrt_Q(p)
+                nmpc_hpipm.compile_so(p, veh, _rk4_step,
+                                      lambda x, xr: _state_residual(x, xr, sQ), _HESS_REG,
+                                      _qp_options("hpipm", p.nodes), _CFLAGS, so)
+        except Exception as exc:  # no compiler, no cache dir, casadi change, ...
+            log.warning("nmpc: code generation unavailable (%s); running uncompiled", exc)
+            return None
+        self.compiled = True
+        self.so_path = so
+        return so
 
     def reset(self) -> None:
         """Forget the warm start: the next step starts cold from the reference."""
@@ -540,7 +584,7 @@ class Nmpc:
             n_qp = -1 if n < 0 or n_qp < 0 else n_qp + n
             self.gn_iterations = it + 1
             info = self._info
-            if (self._buf.ret() != 0 or not info[1] <= _QP_RES_TOL
+            if (self._ret() != 0 or not info[1] <= _QP_RES_TOL
                     or not np.isfinite(self._Xo).all() or not np.isfinite(self._Uo).all()):
                 status = STATUS_QP_FAILED
                 break

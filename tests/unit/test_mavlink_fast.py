@@ -43,6 +43,8 @@ def test_fast_encoding_is_pymavlinks_bytes():
         fast.encode(mav.hil_actuator_controls(1, [0.5] * 4, True))
     msgs = _random_messages(rng, 400)
     a = [slow.encode(m) for m in msgs]
+    for m in msgs:  # the fast encoder must not fall back on pymavlink's packer
+        m.pack = None
     b = [fast.encode(m) for m in msgs]
     assert a == b
     assert slow.bytes_out == fast.bytes_out and slow.mav.seq == fast.mav.seq

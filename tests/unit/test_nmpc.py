@@ -231,7 +231,10 @@ def test_codegen_and_uncompiled_paths_agree(nmpc_vm):
         assert a.status == b.status == STATUS_OK
         assert np.abs(a.u_pred - b.u_pred).max() < 1e-6
         assert np.abs(a.x_pred - b.x_pred).max() < 1e-6
-        assert a.qp_iterations == b.qp_iterations
+        # The compiled path hands HPIPM the blocks directly (nmpc_hpipm), the other one
+        # through casadi's conic (rows scaled, sparse projections): the same QP up to
+        # rounding, which can move an IPM exit test by one iteration on a cold start.
+        assert abs(a.qp_iterations - b.qp_iterations) <= 1
         x = simulate(x, np.concatenate([[a.T_d], a.omega_c_B]), 0.01)
 
 

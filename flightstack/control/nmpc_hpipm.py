@@ -1,0 +1,300 @@
+"""The NMPC's RTI step as C calling HPIPM directly (the compiled ``hpipm`` variant).
+
+Same problem, same solver, same options as the casadi ``conic`` route of
+:func:`flightstack.control.nmpc._build_rti`, which stays the uncompiled path.
+What goes: the sparse QP (H 340 x 340, A 260 x 340) that casadi assembles from
+the stage blocks, only for its HPIPM interface to cut it back into the same
+blocks (casadi_project), and the five workspaces that interface allocates and
+zeroes on every call. Here casadi generates C for the two per-stage functions
+of the Gauss-Newton linearisation, and a short hand-written C function
+(:data:`_C_SOLVE`) puts their blocks straight into HPIPM's OCP QP,
+
+    min  sum_k 1/2 du_k^T R du_k + r_k^T du_k + 1/2 dx_k^T Q_k dx_k + q_k^T dx_k
+    s.t. dx_{k+1} = A_k dx_k + B_k du_k + b_k,   dx_0 = 0 (x_0 is the measurement),
+         c_min - u_k <= du_k <= c_max - u_k
+
+(A_k, B_k the Jacobians of f_D (eq. 13's RK4 step) at the warm start, b_k its
+shooting gap f_D(x_k, u_k) - x_{k+1}; Q_k = J^T J + reg I and q_k = J^T r of
+the node's weighted residual r (eq. 13 with eq. 14's attitude error), R the
+input weight + reg I, r_k = R (u_k - u_ref,k)), and solves it with one HPIPM
+workspace created once. It returns what the casadi route returns: the updated
+warm start and info = [kkt, qp_res, cost]. At the QP solution the Lagrangian's
+gradient at the linearisation point, with the QP's multipliers, is -H dw, so
+kkt = max(|H dw|_inf, |b|_inf); qp_res is the largest of HPIPM's stationarity
+and equality residuals and the bound violation of dw, relative to
+max(1, |g|_inf, |b|_inf), as there.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .types import NU, NX
+
+# HPIPM options of nmpc._qp_options("hpipm") and of casadi 3.8's HPIPM plugin
+# defaults, on top of d_ocp_qp_ipm_arg_set_default(SPEED): the same solver run.
+_HPIPM_ARGS = {
+    "alpha_min": 1e-12, "res_g_max": 1e-6, "res_b_max": 1e-8, "res_d_max": 1e-8,
+    "res_m_max": 1e-8, "reg_prim": 1e-15, "lam_min": 1e-16, "t_min": 1e-16, "tau_min": 1e-16,
+    "stat_max": 15, "pred_corr": 1, "cond_pred_corr": 1, "itref_pred_max": 0,
+    "itref_corr_max": 0, "warm_start": 0, "square_root_alg": 1, "lq_fact": 0, "abs_form": 0,
+    "comp_dual_sol_eq": 1, "comp_res_exit": 1, "comp_res_pred": 1, "split_step": 1,
+    "var_init_scheme": 0, "t_lam_min": 2,
+}
+
+_C_SOLVE = r"""
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <hpipm_d_ocp_qp_ipm.h>
+#include <hpipm_d_ocp_qp_dim.h>
+#include <hpipm_d_ocp_qp.h>
+#include <hpipm_d_ocp_qp_sol.h>
+
+/* problem constants (from the parameters) */
+#define NN @N@
+#define NXS @NX@
+#define NUS @NU@
+static const double R_DIAG[NUS] = {@R_DIAG@};
+static const double C_MIN[NUS] = {@C_MIN@};
+static const double C_MAX[NUS] = {@C_MAX@};
+static const double HESS_REG = @HESS_REG@;
+
+int nmpc_qp_status = -1, nmpc_qp_iter = -1;
+
+static int ready = 0;
+static struct d_ocp_qp_dim dim;
+static struct d_ocp_qp qp;
+static struct d_ocp_qp_sol sol;
+static struct d_ocp_qp_ipm_arg arg;
+static struct d_ocp_qp_ipm_ws ws;
+static int nx[NN + 1], nu[NN + 1], nbx[NN + 1], nbu[NN + 1], ng[NN + 1], ns[NN + 1];
+static double A[NN][NXS * NXS], B[NN][NXS * NUS], b[NN][NXS];
+static double Q[NN + 1][NXS * NXS], S[NN + 1][NUS * NXS], R[NN + 1][NUS * NUS];
+static double q[NN + 1][NXS], r[NN + 1][NUS], lbu[NN + 1][NUS], ubu[NN + 1][NUS];
+static int idxbu[NN + 1][NUS];
+static double du[NN + 1][NUS], dx[NN + 1][NXS], f[NXS];
+static double *hA[NN], *hB[NN], *hb[NN], *hQ[NN + 1], *hS[NN + 1], *hR[NN + 1];
+static double *hq[NN + 1], *hr[NN + 1], *hlbu[NN + 1], *hubu[NN + 1];
+static int *hidxbu[NN + 1];
+
+static int setup(void) {
+  int k, i;
+  for (k = 0; k <= NN; ++k) {
+    nx[k] = k == 0 ? 0 : NXS;   /* x_0 is eliminated: it is the measurement */
+    nu[k] = k == NN ? 0 : NUS;  /* no input at the last node */
+    nbx[k] = 0; nbu[k] = nu[k]; ng[k] = 0; ns[k] = 0;
+    for (i = 0; i < NUS; ++i) idxbu[k][i] = i;
+    hQ[k] = Q[k]; hS[k] = S[k]; hR[k] = R[k]; hq[k] = q[k]; hr[k] = r[k];
+    hlbu[k] = lbu[k]; hubu[k] = ubu[k]; hidxbu[k] = idxbu[k];
+    if (k < NN) { hA[k] = A[k]; hB[k] = B[k]; hb[k] = b[k]; }
+  }
+  memset(S, 0, sizeof S);
+  memset(R, 0, sizeof R);
+  for (k = 0; k < NN; ++k)
+    for (i = 0; i < NUS; ++i) R[k][i * NUS + i] = R_DIAG[i] + HESS_REG;
+  void *m = malloc(d_ocp_qp_dim_memsize(NN));
+  if (!m) return -1;
+  d_ocp_qp_dim_create(NN, &dim, m);
+  d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &dim);
+  if (!(m = malloc(d_ocp_qp_memsize(&dim)))) return -1;
+  d_ocp_qp_create(&dim, &qp, m);
+  if (!(m = malloc(d_ocp_qp_sol_memsize(&dim)))) return -1;
+  d_ocp_qp_sol_create(&dim, &sol, m);
+  if (!(m = malloc(d_ocp_qp_ipm_arg_memsize(&dim)))) return -1;
+  d_ocp_qp_ipm_arg_create(&dim, &arg, m);
+  d_ocp_qp_ipm_arg_set_default(SPEED, &arg);
+  arg.mu0 = @MU0@;
+  arg.iter_max = @ITER_MAX@;
+@ARGS@
+  if (!(m = malloc(d_ocp_qp_ipm_ws_memsize(&dim, &arg)))) return -1;
+  d_ocp_qp_ipm_ws_create(&dim, &arg, &ws, m);
+  ready = 1;
+  return 0;
+}
+
+static double amax(double a, double b) { return a > b ? a : b; }
+
+/* the casadi-generated stage functions */
+int nmpc_dyn(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int nmpc_cost_x(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
+                int mem);
+
+/* One RTI step. X (13 x N+1) and U (4 x N) column-major (node by node), X[:, 0] ignored.
+   Returns 0, or -1 when the workspace could not be set up. */
+int nmpc_rti_solve(const double* x0, const double* X, const double* U, const double* XR,
+                   const double* UR, double* X_new, double* U_new, double* info) {
+  static casadi_real work[@WORK@];
+  static casadi_int iwork[@IWORK@];
+  const casadi_real* a[4];
+  casadi_real* o[3];
+  int k, i, j;
+  double g_max = 0.0, b_max = 0.0, hdw_max = 0.0, viol = 0.0, cost = 0.0;
+  if (!ready && setup()) return -1;
+  for (k = 0; k < NN; ++k) {
+    const double* xk = k == 0 ? x0 : X + k * NXS;
+    const double* uk = U + k * NUS;
+    a[0] = xk; a[1] = uk;
+    o[0] = f; o[1] = A[k]; o[2] = B[k];
+    nmpc_dyn(a, o, iwork, work, 0);
+    for (i = 0; i < NXS; ++i) {  /* the shooting gap f_D(x_k, u_k) - x_{k+1} */
+      b[k][i] = f[i] - X[(k + 1) * NXS + i];
+      b_max = amax(b_max, fabs(b[k][i]));
+    }
+    a[0] = X + (k + 1) * NXS; a[1] = XR + (k + 1) * NXS;
+    o[0] = Q[k + 1]; o[1] = q[k + 1];
+    nmpc_cost_x(a, o, iwork, work, 0);
+    for (i = 0; i < NXS; ++i) {
+      Q[k + 1][i * NXS + i] += HESS_REG;
+      g_max = amax(g_max, fabs(q[k + 1][i]));
+    }
+    for (i = 0; i < NUS; ++i) {
+      r[k][i] = R_DIAG[i] * (uk[i] - UR[k * NUS + i]);
+      g_max = amax(g_max, fabs(r[k][i]));
+      lbu[k][i] = C_MIN[i] - uk[i];
+      ubu[k][i] = C_MAX[i] - uk[i];
+    }
+  }
+  d_ocp_qp_set_all(hA, hB, hb, hQ, hS, hR, hq, hr, NULL, NULL, NULL, hidxbu, hlbu, hubu,
+                   NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, &qp);
+  d_ocp_qp_ipm_solve(&qp, &sol, &arg, &ws);
+  d_ocp_qp_ipm_get_status(&ws, &nmpc_qp_status);
+  d_ocp_qp_ipm_get_iter(&ws, &nmpc_qp_iter);
+  double res_stat, res_eq;
+  d_ocp_qp_ipm_get_max_res_stat(&ws, &res_stat);
+  d_ocp_qp_ipm_get_max_res_eq(&ws, &res_eq);
+  for (k = 0; k <= NN; ++k) {
+    if (k < NN) d_ocp_qp_sol_get_u(k, &sol, du[k]);
+    if (k > 0) d_ocp_qp_sol_get_x(k, &sol, dx[k]);
+  }
+  for (i = 0; i < NXS; ++i) X_new[i] = x0[i];
+  for (k = 0; k < NN; ++k) {
+    for (i = 0; i < NUS; ++i) {  /* R is diagonal */
+      double hd = R[k][i * NUS + i] * du[k][i];
+      U_new[k * NUS + i] = U[k * NUS + i] + du[k][i];
+      hdw_max = amax(hdw_max, fabs(hd));
+      cost += du[k][i] * (r[k][i] + 0.5 * hd);
+      viol = amax(viol, amax(lbu[k][i] - du[k][i], du[k][i] - ubu[k][i]));
+    }
+    for (i = 0; i < NXS; ++i) {
+      double hd = 0.0;
+      for (j = 0; j < NXS; ++j) hd += Q[k + 1][j * NXS + i] * dx[k + 1][j];
+      X_new[(k + 1) * NXS + i] = X[(k + 1) * NXS + i] + dx[k + 1][i];
+      hdw_max = amax(hdw_max, fabs(hd));
+      cost += dx[k + 1][i] * (q[k + 1][i] + 0.5 * hd);
+    }
+  }
+  info[0] = amax(hdw_max, b_max);  /* the Lagrangian's gradient is -H dw; the gaps */
+  info[1] = amax(amax(res_stat, res_eq), viol) / amax(1.0, amax(g_max, b_max));
+  info[2] = cost;
+  return 0;
+}
+"""
+
+
+def stage_functions(p, veh, rk4_step, state_residual) -> tuple[ca.Function, ca.Function]:
+    """The two per-stage SX functions, with dense (column-major) outputs.
+
+    nmpc_dyn(x, c) -> (f_D(x, c), df/dx, df/dc); nmpc_cost_x(x, x_ref) -> (J^T J, J^T r)
+    of the node's weighted state residual r = state_residual(x, x_ref).
+    """
+    N = p.nodes
+    h = p.horizon_s / N
+    xs, cs, xr = ca.SX.sym("x", NX), ca.SX.sym("c", NU), ca.SX.sym("xr", NX)
+    fk = rk4_step(xs, cs, h, veh.mass_kg, veh.g_m_s2, p.sigma_rate_s)
+    dyn = ca.Function("nmpc_dyn", [xs, cs], [fk, ca.densify(ca.jacobian(fk, xs)),
+                                             ca.densify(ca.jacobian(fk, cs))])
+    r_x = state_residual(xs, xr)
+    J = ca.jacobian(r_x, xs)
+    cost = ca.Function("nmpc_cost_x", [xs, xr], [ca.densify(ca.mtimes(J.T, J)),
+                                                 ca.densify(ca.mtimes(J.T, r_x))])
+    return dyn, cost
+
+
+def _c_list(v) -> str:
+    return ", ".join(repr(float(x)) for x in v)
+
+
+def generate_source(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opts: dict,
+                    tmp: Path) -> Path:
+    """Write the C source (casadi's stage functions, then _C_SOLVE) into tmp."""
+    dyn, cost = stage_functions(p, veh, rk4_step, state_residual)
+    cg = ca.CodeGenerator("nmpc_stages.c", {"with_header": False})
+    cg.add(dyn)
+    cg.add(cost)
+    cwd = os.getcwd()
+    try:  # casadi writes into the working directory
+        os.chdir(tmp)
+        cg.generate()
+    finally:
+        os.chdir(cwd)
+    work = max(dyn.sz_w(), cost.sz_w(), 1)
+    iwork = max(dyn.sz_iw(), cost.sz_iw(), 1)
+    R_diag = np.concatenate([[p.R_T], p.R_omega])
+    c_min = np.concatenate([[p.T_min_N], -np.asarray(p.omega_c_max)])
+    c_max = np.concatenate([[p.T_max_N], np.asarray(p.omega_c_max)])
+    hp = hpipm_opts["hpipm"]
+    args = "\n".join(f"  arg.{k} = {v!r};" for k, v in _HPIPM_ARGS.items())
+    solve = (_C_SOLVE.replace("@N@", str(p.nodes)).replace("@NX@", str(NX))
+             .replace("@NU@", str(NU)).replace("@R_DIAG@", _c_list(R_diag))
+             .replace("@C_MIN@", _c_list(c_min)).replace("@C_MAX@", _c_list(c_max))
+             .replace("@HESS_REG@", repr(float(hess_reg))).replace("@MU0@", repr(hp["mu0"]))
+             .replace("@ITER_MAX@", str(int(hp["iter_max"]))).replace("@ARGS@", args)
+             .replace("@WORK@", str(work)).replace("@IWORK@", str(iwork)))
+    src = tmp / "nmpc_stages.c"
+    out = tmp / "nmpc_rti_hpipm.c"
+    out.write_text(src.read_text() + solve)
+    return out
+
+
+def compile_so(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opts: dict,
+               cflags: tuple[str, ...], so_path: Path) -> None:
+    """Generate and compile the library to so_path (atomic rename)."""
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise RuntimeError("gcc not found")
+    casadi_dir = Path(ca.__file__).parent
+    so_path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=so_path.parent) as tmp:
+        c_file = generate_source(p, veh, rk4_step, state_residual, hess_reg, hpipm_opts,
+                                 Path(tmp))
+        out = Path(tmp) / "nmpc.so"
+        cmd = [gcc, *cflags, str(c_file), "-o", str(out), f"-I{casadi_dir / 'include'}",
+               f"-L{casadi_dir}", f"-Wl,-rpath,{casadi_dir}", "-lhpipm", "-lblasfeo", "-lm"]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            raise RuntimeError(f"gcc failed: {r.stderr[-2000:]}")
+        os.replace(out, so_path)
+
+
+class DirectRti:
+    """The compiled library behind a zero-argument call on fixed numpy buffers."""
+
+    def __init__(self, so_path: Path, x0, X, U, XR, UR, Xo, Uo, info):
+        self.lib = ctypes.CDLL(str(so_path))
+        fn = self.lib.nmpc_rti_solve
+        fn.restype = ctypes.c_int
+        fn.argtypes = [ctypes.c_void_p] * 8
+        self._arrays = (x0, X, U, XR, UR, Xo, Uo, info)  # kept alive with their pointers
+        for a in self._arrays:
+            if not (a.flags.c_contiguous and a.dtype == np.float64):
+                raise ValueError("DirectRti: buffers must be C-contiguous float64")
+        self._ptrs = tuple(a.ctypes.data for a in self._arrays)
+        self._fn = fn
+        self.status = ctypes.c_int.in_dll(self.lib, "nmpc_qp_status")
+        self.iterations = ctypes.c_int.in_dll(self.lib, "nmpc_qp_iter")
+        self._ret = 0
+
+    def __call__(self) -> None:
+        self._ret = self._fn(*self._ptrs)
+
+    def ret(self) -> int:
+        return self._ret
