@@ -70,6 +70,7 @@ class Recorder:
 
         self._raw: dict[str, list[bytes]] = {"truth": [], "status": []}
         self._decoded: dict[str, list] = {}
+        self._n_raw: dict[str, int] = {}  # raw payloads decoded so far, per stream
         self._lock = threading.Lock()
         self.session = zenoh.open(zl.make_config(listen=None, connect=[endpoint]))
         self._subs = [
@@ -91,8 +92,10 @@ class Recorder:
         with self._lock:
             raw = list(self._raw[stream])
         done = self._decoded.setdefault(stream, [])
-        for data in raw[len(done):]:
-            done.append(msgs.decode(data, cls))
+        n = self._n_raw.get(stream, 0)
+        for data in raw[n:]:
+            done.extend(msgs.decode_all(data, cls))  # one message or a batch
+        self._n_raw[stream] = len(raw)
         return done
 
     @property

@@ -273,7 +273,9 @@ class FlightNode:
         session = zenoh.open(self.zenoh_config) if self.zenoh_config is not None else None
         try:
             if session is not None:
-                self._pub = session.declare_publisher(zl.key(self.sysid, zl.CONTROL_STATUS))
+                # batched: one zenoh sample per sample halved the unpaced pair's speed
+                self._pub = zl.BatchPublisher(
+                    session.declare_publisher(zl.key(self.sysid, zl.CONTROL_STATUS)))
             conn = self._connect()
             if conn is None:
                 if self.stop.is_set():
@@ -290,6 +292,8 @@ class FlightNode:
                 if why != "lost":
                     return 0
                 self.stats.sim_losses += 1
+                if self._pub is not None:
+                    self._pub.flush()
                 log.error("simulator link lost at t=%.3f s: stopped commanding", self._last_t)
                 if not self.reconnect:
                     return EXIT_SIM_LOST
@@ -301,7 +305,8 @@ class FlightNode:
                     self.commander.report(6, "Simulator link regained")
         finally:
             if self._pub is not None:
-                self._pub.undeclare()
+                self._pub.flush()
+                self._pub.publisher.undeclare()
             if session is not None:
                 session.close()
 

@@ -28,6 +28,15 @@ hand keeps the layout explicit, checks shapes and exact lengths, and needs
 nothing beyond the standard library. Most of the time on both sides is
 numpy array and dataclass construction, not the codec.
 
+Batches: a stream published at the inner rate (``truth``, ``control/status``)
+may carry several messages in one zenoh sample (:func:`encode_batch`): the
+header with type id :data:`BATCH_TYPE_ID` and the first message's seq, a
+uint16 count, then each encoded message with a uint32 length prefix. At 500
+samples a second and more (``--speed max``), one zenoh sample per message
+cost ~20 us of the publisher's time each and woke zenoh's threads on both
+ends every time; in lockstep on the 2-core machine that halved the pair's
+speed (bench/sitl_pair.py). :func:`decode_all` reads either form.
+
 Decoding never raises anything but :class:`DecodeError` (garbage, wrong
 length, wrong magic, unknown type, wrong version, bad enum/flag values, bad
 UTF-8, not bytes at all). Encoding an invalid message raises
@@ -507,6 +516,55 @@ def _as_bytes(data) -> bytes:
         if isinstance(out, bytes):
             return out
     raise DecodeError(f"expected bytes, got {type(data).__name__}")
+
+
+BATCH_TYPE_ID = 100  # the batch envelope (not a message type itself)
+BATCH_VERSION = 1
+MAX_BATCH = 1000  # messages in one batch
+_BATCH_COUNT = struct.Struct("<H")
+_BATCH_LEN = struct.Struct("<I")
+
+
+def encode_batch(items: list[bytes], first_seq: int = 0) -> bytes:
+    """One payload carrying the encoded messages ``items`` (1..MAX_BATCH of them)."""
+    if not 0 < len(items) <= MAX_BATCH:
+        raise EncodeError(f"a batch holds 1..{MAX_BATCH} messages, got {len(items)}")
+    parts = [_HDR.pack(MAGIC, BATCH_TYPE_ID, BATCH_VERSION, first_seq),
+             _BATCH_COUNT.pack(len(items))]
+    for b in items:
+        parts.append(_BATCH_LEN.pack(len(b)))
+        parts.append(b)
+    return b"".join(parts)
+
+
+def decode_all(data, expected: type | None = None) -> list[Message]:
+    """The messages of a payload: one message, or every message of a batch
+    (:func:`encode_batch`). :class:`DecodeError` if any part is invalid."""
+    buf = _as_bytes(data) if not isinstance(data, bytes) else data
+    if len(buf) < HEADER_SIZE or buf[2] != BATCH_TYPE_ID or buf[:2] != MAGIC:
+        return [decode(buf, expected)]
+    if buf[3] != BATCH_VERSION:
+        raise DecodeError(f"batch version {buf[3]} on the wire; this build reads "
+                          f"version {BATCH_VERSION} only")
+    pos = HEADER_SIZE + _BATCH_COUNT.size
+    if len(buf) < pos:
+        raise DecodeError("truncated batch header")
+    (count,) = _BATCH_COUNT.unpack_from(buf, HEADER_SIZE)
+    if not 0 < count <= MAX_BATCH:
+        raise DecodeError(f"batch of {count} messages (1..{MAX_BATCH} allowed)")
+    out = []
+    for _ in range(count):
+        if len(buf) < pos + _BATCH_LEN.size:
+            raise DecodeError("truncated batch")
+        (n,) = _BATCH_LEN.unpack_from(buf, pos)
+        pos += _BATCH_LEN.size
+        if len(buf) < pos + n:
+            raise DecodeError("truncated batch")
+        out.append(decode(buf[pos:pos + n], expected))
+        pos += n
+    if pos != len(buf):
+        raise DecodeError(f"{len(buf) - pos} bytes after the batch's last message")
+    return out
 
 
 def decode(data, expected: type | None = None) -> Message:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from . import messages as msgs
 from .messages import DecodeError, EncodeError, decode, encode
 
 ROOT = "quad"
@@ -227,6 +228,51 @@ def declare_publisher(session: zenoh.Session, key_expr: str, *, block: bool = Fa
     return session.declare_publisher(key_expr, congestion_control=cc, express=express)
 
 
+class BatchPublisher:
+    """Publishes encoded messages in batches (:func:`protocols.messages.encode_batch`).
+
+    ``put(data)`` queues one encoded message; the queue goes out as one zenoh
+    sample once it holds ``max_count`` messages or its oldest is ``max_age_s``
+    old (wall clock, checked at each put), and on :meth:`flush`. A queue of one
+    goes out as the plain message. With the defaults a 500 Hz stream leaves at
+    ~100 Hz in real time (5 samples per batch, <= 10 ms late) and at 1/10 of
+    the rate when unpaced. ``max_count = 1`` publishes every message at once.
+    """
+
+    def __init__(self, publisher, max_count: int = 10, max_age_s: float = 0.01,
+                 clock: Callable[[], float] = time.monotonic):
+        if not 1 <= max_count <= msgs.MAX_BATCH:
+            raise ValueError(f"max_count must be in 1..{msgs.MAX_BATCH}, got {max_count}")
+        self.publisher = publisher
+        self.max_count = max_count
+        self.max_age_s = max_age_s
+        self._clock = clock
+        self._items: list[bytes] = []
+        self._t_first = 0.0
+        self.samples_put = 0  # zenoh samples sent
+
+    def put(self, data: bytes) -> None:
+        items = self._items
+        if not items:
+            self._t_first = self._clock()
+        items.append(data)
+        if len(items) >= self.max_count or self._clock() - self._t_first >= self.max_age_s:
+            self.flush()
+
+    def flush(self) -> None:
+        items = self._items
+        if not items:
+            return
+        self._items = []
+        payload = items[0] if len(items) == 1 else msgs.encode_batch(items)
+        self.publisher.put(payload)
+        self.samples_put += 1
+
+    @property
+    def pending(self) -> int:
+        return len(self._items)
+
+
 def declare_typed_subscriber(
     session: zenoh.Session,
     key_expr: str,
@@ -243,17 +289,18 @@ def declare_typed_subscriber(
 
     def on_sample(sample) -> None:
         try:
-            msg = decode(sample.payload, cls)
+            batch = msgs.decode_all(sample.payload, cls)  # one message or a batch
         except DecodeError as exc:
             st.decode_errors += 1
             st.last_error = str(exc)
             return
-        st.seq.update(msg.seq)
-        try:
-            callback(msg)
-        except Exception as exc:  # noqa: BLE001 - a user callback must not kill zenoh's thread
-            st.callback_errors += 1
-            st.last_error = f"{type(exc).__name__}: {exc}"
+        for msg in batch:
+            st.seq.update(msg.seq)
+            try:
+                callback(msg)
+            except Exception as exc:  # noqa: BLE001 - a user callback must not kill zenoh
+                st.callback_errors += 1
+                st.last_error = f"{type(exc).__name__}: {exc}"
 
     return session.declare_subscriber(key_expr, on_sample)
 

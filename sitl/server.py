@@ -217,6 +217,11 @@ class SimServer:
         self._pub.put(msgs.encode(m))
         self.stats.truth_published += 1
 
+    def _flush_truth(self) -> None:
+        if self._pub is not None:
+            with self._lock:
+                self._pub.flush()
+
     # -- HIL --------------------------------------------------------------
     def _sample_bytes(self) -> tuple[int, bytes]:
         """HIL_SENSOR and ODOMETRY of the current sample (the flight stack's trigger)."""
@@ -303,7 +308,8 @@ class SimServer:
                         data_in = waiter.recv(0.5)
                     except OSError:
                         return "flight stack disconnected"
-                    if data_in is None:
+                    if data_in is None:  # the flight stack is slow: send what is queued
+                        self._flush_truth()
                         continue
                     if not data_in:
                         return "flight stack disconnected"
@@ -350,8 +356,10 @@ class SimServer:
         decls = []
         try:
             if session is not None:
-                self._pub = session.declare_publisher(zl.key(self.sysid, zl.TRUTH))
-                decls.append(self._pub)
+                pub = session.declare_publisher(zl.key(self.sysid, zl.TRUTH))
+                decls.append(pub)
+                # batched: one zenoh sample per sample halved the unpaced pair's speed
+                self._pub = zl.BatchPublisher(pub)
                 decls.append(session.declare_queryable(zl.key(self.sysid, zl.SIM_PAYLOAD),
                                                        self._payload_query))
                 decls.append(session.declare_queryable(zl.key(self.sysid, zl.SIM_RESET),
@@ -386,6 +394,7 @@ class SimServer:
                 log.info("flight stack connected from %s:%d", *addr)
                 with conn:
                     why = self._serve(conn)
+                self._flush_truth()
                 if why == "flight stack disconnected":
                     self.stats.disconnects += 1
                     log.warning("flight stack disconnected at t=%.3f s; waiting for it",

@@ -202,3 +202,40 @@ def test_truth_carries_every_sim_truth_field():
     m = pm.TruthMsg.from_record(rec, seq=t.seq)
     _equal(t, m)
     assert m.payload_state_name == "attached"
+
+
+# --- batches ------------------------------------------------------------------------------
+
+
+def test_batch_round_trip_and_plain_messages_read_alike():
+    items = [_truth(seq=s) for s in range(7)] + [_truth(seq=99, state=pm.PAYLOAD_NONE)]
+    data = pm.encode_batch([pm.encode(m) for m in items], first_seq=0)
+    got = pm.decode_all(data, pm.TruthMsg)
+    assert len(got) == len(items)
+    for a, b in zip(items, got, strict=True):
+        _equal(a, b)
+    (one,) = pm.decode_all(pm.encode(items[0]), pm.TruthMsg)  # a plain message
+    _equal(items[0], one)
+    mixed = pm.encode_batch([pm.encode(_truth()), pm.encode(_status())])
+    assert [type(m) for m in pm.decode_all(mixed)] == [pm.TruthMsg, pm.ControlStatusMsg]
+    with pytest.raises(pm.DecodeError, match="expected TruthMsg"):
+        pm.decode_all(mixed, pm.TruthMsg)
+
+
+def test_every_truncation_and_padding_of_a_batch_is_a_decode_error():
+    data = pm.encode_batch([pm.encode(_truth(seq=s)) for s in range(3)])
+    for n in range(len(data)):
+        with pytest.raises(pm.DecodeError):
+            pm.decode_all(data[:n], pm.TruthMsg)
+    with pytest.raises(pm.DecodeError, match="after the batch"):
+        pm.decode_all(data + b"\0", pm.TruthMsg)
+    bad_count = bytearray(data)
+    bad_count[12:14] = struct.pack("<H", 0)
+    with pytest.raises(pm.DecodeError, match="batch of 0"):
+        pm.decode_all(bytes(bad_count))
+    bad_version = bytearray(data)
+    bad_version[3] = 9
+    with pytest.raises(pm.DecodeError, match="batch version 9"):
+        pm.decode_all(bytes(bad_version))
+    with pytest.raises(pm.EncodeError):
+        pm.encode_batch([])

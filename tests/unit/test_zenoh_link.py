@@ -191,3 +191,59 @@ def test_queryable_answers_a_payload_request(pair):
     with pytest.raises(zl.RequestError, match="no reply"):
         zl.request(b, zl.key(1, "nobody", "home"), pm.ResetRequest(), pm.ResetReply, 2.0)
     assert time.monotonic() - t0 < 3.0
+
+
+class _FakePublisher:
+    def __init__(self):
+        self.sent = []
+
+    def put(self, payload):
+        self.sent.append(payload)
+
+
+def test_batch_publisher_flushes_on_count_age_and_demand():
+    now = [0.0]
+    fake = _FakePublisher()
+    bp = zl.BatchPublisher(fake, max_count=4, max_age_s=0.01, clock=lambda: now[0])
+    enc = [pm.encode(_truth(s)) for s in range(12)]
+    for b in enc[:4]:  # by count
+        bp.put(b)
+    assert len(fake.sent) == 1 and bp.pending == 0
+    assert [m.seq for m in pm.decode_all(fake.sent[0])] == [0, 1, 2, 3]
+    bp.put(enc[4])
+    now[0] = 0.011  # by age, at the next put
+    bp.put(enc[5])
+    assert [m.seq for m in pm.decode_all(fake.sent[1])] == [4, 5]
+    bp.put(enc[6])
+    bp.flush()  # on demand; a single message goes out plain
+    assert fake.sent[2] == enc[6]
+    bp.flush()  # nothing queued: nothing sent
+    assert len(fake.sent) == 3 and bp.samples_put == 3
+    with pytest.raises(ValueError):
+        zl.BatchPublisher(fake, max_count=0)
+
+
+def test_batched_stream_arrives_whole_and_in_order(pair):
+    a, b = pair
+    k = zl.key(3, zl.TRUTH)
+    got, stats, done = [], zl.RxStats(), threading.Event()
+
+    def on_msg(m):
+        got.append(m.seq)
+        if len(got) == 1003:
+            done.set()
+
+    sub = zl.declare_typed_subscriber(b, k, pm.TruthMsg, on_msg, stats)
+    pub = zl.declare_publisher(a, k, block=True)
+    bp = zl.BatchPublisher(pub, max_count=10)
+    try:
+        assert zl.wait_matching(pub, 5.0), "the subscriber never became visible"
+        for s in range(1003):
+            bp.put(pm.encode(_truth(s)))
+        bp.flush()
+        assert done.wait(10.0), f"received {len(got)} of 1003"
+        assert got == list(range(1003)) and bp.samples_put == 101
+        assert stats.seq.gaps == 0 and stats.decode_errors == 0
+    finally:
+        pub.undeclare()
+        sub.undeclare()
