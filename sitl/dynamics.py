@@ -42,6 +42,8 @@ from functools import cache
 import casadi as ca
 import numpy as np
 
+from protocols.codegen import compiled
+
 NX = 17
 NU = 4
 NP = 27
@@ -149,11 +151,16 @@ def derivative_function(model: str) -> ca.Function:
     return ca.Function(f"xdot_{model}", [x, u, P], [xdot(x, u, P, model)])
 
 
+def _fast(fn: ca.Function) -> ca.Function:
+    return compiled(fn) or fn
+
+
 class Stepper:
     """Allocation-free RK4 stepping through casadi's buffer interface.
 
     ``x`` is the state array, advanced in place by :meth:`step`; ``u`` and
-    ``P`` are arrays the caller writes into. One call costs about 1-2 us.
+    ``P`` are arrays the caller writes into. One call costs about 1-2 us (casadi's
+    virtual machine) or well under 1 us (compiled).
     """
 
     def __init__(self, model: str, h: float):
@@ -164,13 +171,15 @@ class Stepper:
         self.P = np.zeros(NP)
         self._out = np.zeros(NX)
         self._xd = np.zeros(NX)
-        self._fn = step_function(model, h)  # keep the Function alive with its buffer
+        # Compiled to C when gcc is there (protocols.codegen: ~0.3 us a step instead of
+        # ~1.8 us); the Functions are kept alive with their buffers.
+        self._fn = _fast(step_function(model, h))
         self._buf, self._eval = self._fn.buffer()
         self._buf.set_arg(0, memoryview(self.x))
         self._buf.set_arg(1, memoryview(self.u))
         self._buf.set_arg(2, memoryview(self.P))
         self._buf.set_res(0, memoryview(self._out))
-        self._dfn = derivative_function(model)
+        self._dfn = _fast(derivative_function(model))
         self._dbuf, self._deval = self._dfn.buffer()
         self._dbuf.set_arg(0, memoryview(self.x))
         self._dbuf.set_arg(1, memoryview(self.u))
