@@ -373,6 +373,37 @@ def odometry(
 
 def decode_odometry(msg) -> Odometry:
     """ODOMETRY -> (time_usec, p_W, q_WB, v_W, omega_B) in ENU/FLU."""
+    # The flight stack's trigger, 500 times a second: a straight-line path for the
+    # usual plausible sample; anything else goes through the checks below, which
+    # raise the errors.
+    try:
+        if msg.get_msgId() == _ID_ODOMETRY and msg.frame_id == _LOCAL_NED:
+            x, y, z = msg.x, msg.y, msg.z
+            qw, qx, qy, qz = msg.q
+            vx, vy, vz = msg.vx, msg.vy, msg.vz
+            wx, wy, wz = msg.rollspeed, msg.pitchspeed, msg.yawspeed
+            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            P, V, W = MAX_POS_M, MAX_VEL_M_S, MAX_RATE_RAD_S
+            if (-P <= x <= P and -P <= y <= P and -P <= z <= P and -V <= vx <= V
+                    and -V <= vy <= V and -V <= vz <= V and -W <= wx <= W and -W <= wy <= W
+                    and -W <= wz <= W and abs(n - 1.0) <= QUAT_NORM_TOL):
+                q = [qw / n, qx / n, qy / n, qz / n]  # as _unit_quat
+                v = [vx, vy, vz]
+                child = msg.child_frame_id
+                if child == _BODY_FRD:
+                    v = _rot(q, v)
+                elif child != _LOCAL_NED:
+                    raise HilDecodeError(f"ODOMETRY child_frame_id {child} unsupported")
+                return Odometry(int(msg.time_usec), _arr((y, x, -z)), _arr(_q_swap(q)),
+                                _arr((v[1], v[0], -v[2])), _arr((wx, -wy, -wz)))
+    except HilDecodeError:
+        raise
+    except (TypeError, ValueError, AttributeError):
+        pass  # not a plausible ODOMETRY: the checks say what is wrong
+    return _decode_odometry_checked(msg)
+
+
+def _decode_odometry_checked(msg) -> Odometry:
     _expect(msg, mavlink.MAVLINK_MSG_ID_ODOMETRY, "ODOMETRY")
     if msg.frame_id != mavlink.MAV_FRAME_LOCAL_NED:
         raise HilDecodeError(f"ODOMETRY frame_id {msg.frame_id} unsupported (want LOCAL_NED)")
@@ -386,6 +417,11 @@ def decode_odometry(msg) -> Odometry:
         raise HilDecodeError(f"ODOMETRY child_frame_id {msg.child_frame_id} unsupported")
     return Odometry(int(msg.time_usec), _arr(_enu_ned(p)), _arr(_q_swap(q_ned)),
                     _arr(_enu_ned(v)), _arr(_flu_frd(w)))
+
+
+_ID_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+_LOCAL_NED = mavlink.MAV_FRAME_LOCAL_NED
+_BODY_FRD = mavlink.MAV_FRAME_BODY_FRD
 
 
 # --- HIL_STATE_QUATERNION -----------------------------------------------------------------

@@ -50,6 +50,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import logging
+import math
 import os
 import shutil
 import subprocess
@@ -489,6 +490,7 @@ class Nmpc:
 
     def reset(self) -> None:
         """Forget the warm start: the next step starts cold from the reference."""
+        self._ref_arrays = (None, None)  # the read-only window in _XR/_UR, if any
         self._warm = False
         self._t0 = 0.0
         self._X = np.zeros((self.N + 1, NX))
@@ -508,12 +510,14 @@ class Nmpc:
         N = self.N
         try:
             xr, ur = ref.x_ref, ref.u_ref
-            return (
-                np.shape(x0) == (NX,) and np.shape(xr) == (N + 1, NX) and np.shape(ur) == (N, NU)
-                and bool(np.isfinite(x0).all()) and bool(np.isfinite(xr).all())
-                and bool(np.isfinite(ur).all()) and abs(ref.dt - self.dt) <= 1e-9 * self.dt
-                and np.isfinite(ref.t0) and np.linalg.norm(x0[3:7]) > 0.1
-            )
+            if not (np.shape(x0) == (NX,) and bool(np.isfinite(x0).all())
+                    and abs(ref.dt - self.dt) <= 1e-9 * self.dt and math.isfinite(ref.t0)
+                    and np.linalg.norm(x0[3:7]) > 0.1):
+                return False
+            if xr is self._ref_arrays[0] and ur is self._ref_arrays[1]:
+                return True  # the read-only window checked and copied last time (Hover)
+            return (np.shape(xr) == (N + 1, NX) and np.shape(ur) == (N, NU)
+                    and bool(np.isfinite(xr).all()) and bool(np.isfinite(ur).all()))
         except (TypeError, ValueError, AttributeError):
             return False
 
@@ -554,8 +558,13 @@ class Nmpc:
         x = self._x0
         np.copyto(x, x0)
         x[3:7] /= np.linalg.norm(x[3:7])
-        np.copyto(self._XR, ref.x_ref)
-        np.copyto(self._UR, ref.u_ref)
+        xr, ur = ref.x_ref, ref.u_ref
+        if xr is not self._ref_arrays[0] or ur is not self._ref_arrays[1]:
+            np.copyto(self._XR, xr)
+            np.copyto(self._UR, ur)
+            # read-only arrays cannot change: the same objects next time need no copy
+            ro = not (xr.flags.writeable or ur.flags.writeable)
+            self._ref_arrays = (xr, ur) if ro else (None, None)
         cold = not self._warm
         if cold:
             # guess: the reference with node 0 = x0, quaternions on x0's hemisphere
@@ -584,14 +593,16 @@ class Nmpc:
             n_qp = -1 if n < 0 or n_qp < 0 else n_qp + n
             self.gn_iterations = it + 1
             info = self._info
+            # (a sum is finite only if every entry is: one pass, not two isfinite arrays)
             if (self._ret() != 0 or not info[1] <= _QP_RES_TOL
-                    or not np.isfinite(self._Xo).all() or not np.isfinite(self._Uo).all()):
+                    or not math.isfinite(float(self._Xo.sum()) + float(self._Uo.sum()))):
                 status = STATUS_QP_FAILED
                 break
-            np.copyto(self._Xg, self._Xo)
-            np.copyto(self._Ug, self._Uo)
             if cold and info[0] < _COLD_KKT_TOL:
                 break
+            if it + 1 < iters:  # the next Gauss-Newton iteration starts here
+                np.copyto(self._Xg, self._Xo)
+                np.copyto(self._Ug, self._Uo)
         if status != STATUS_OK:
             if cold:
                 return self._fallback(status, ref.t0)

@@ -129,7 +129,7 @@ int nmpc_cost_x(const casadi_real** arg, casadi_real** res, casadi_int* iw, casa
                 int mem);
 
 /* One RTI step. X (13 x N+1) and U (4 x N) column-major (node by node), X[:, 0] ignored.
-   Returns 0, or -1 when the workspace could not be set up. */
+   Returns 0; 1 when the solution is not finite; -1 when the workspace could not be set up. */
 int nmpc_rti_solve(const double* x0, const double* X, const double* U, const double* XR,
                    const double* UR, double* X_new, double* U_new, double* info) {
   static casadi_real work[@WORK@];
@@ -195,7 +195,11 @@ int nmpc_rti_solve(const double* x0, const double* X, const double* U, const dou
   info[0] = amax(hdw_max, b_max);  /* the Lagrangian's gradient is -H dw; the gaps */
   info[1] = amax(amax(res_stat, res_eq), viol) / amax(1.0, amax(g_max, b_max));
   info[2] = cost;
-  return 0;
+  /* a non-finite solution is a failed step (1); checked here, not in Python */
+  double sum = cost;
+  for (i = 0; i < NUS * NN; ++i) sum += U_new[i];
+  for (i = 0; i < NXS * (NN + 1); ++i) sum += X_new[i];
+  return isfinite(sum) && isfinite(info[0]) && isfinite(info[1]) ? 0 : 1;
 }
 """
 

@@ -129,3 +129,33 @@ def test_bad_values_give_value_error():
     m.mode = 300  # does not fit uint8
     with pytest.raises(ValueError, match="cannot pack"):
         link.encode(m)
+
+
+def test_odometry_straight_path_is_the_checked_decoder():
+    rng = np.random.default_rng(8)
+    tx = mav.Link(1, 1)
+    fast, slow = mav.Link(2, 1, fast_ids=mav.FAST_IDS_HIL), mav.Link(2, 1)
+    for i in range(3000):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        scale = (1.0, 1e3, 1e5)[i % 3]  # some beyond the plausible limits
+        m = mav.odometry(i, rng.standard_normal(3) * scale, q * (1 + 0.02 * rng.uniform(-1, 1)),
+                         rng.standard_normal(3) * scale / 100, rng.standard_normal(3) * scale / 100,
+                         velocity_frame=("body", "local")[i % 2])
+        m.q = list(m.q)
+        if i % 7 == 0:
+            m.child_frame_id = M.MAV_FRAME_LOCAL_ENU  # unsupported
+        b = tx.encode(m)
+        for rx in (fast, slow):
+            (msg,) = rx.feed(b)
+            try:
+                want = mav._decode_odometry_checked(msg)
+            except mav.HilDecodeError as exc:
+                with pytest.raises(mav.HilDecodeError) as got:
+                    mav.decode_odometry(msg)
+                assert str(got.value) == str(exc)
+                continue
+            got = mav.decode_odometry(msg)
+            assert got.time_usec == want.time_usec
+            for a, b_ in zip(got[1:], want[1:], strict=True):
+                assert np.array_equal(a, b_)  # bit for bit
