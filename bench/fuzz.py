@@ -560,14 +560,18 @@ def fuzz_hil(port: int, chunks, name: str, *, per_connection: int = 50,
                     tally.error(exc)
                     break
                 tally.add(kind, len(data))
-                if read and j == 0:  # the sample the server sent on accepting us
+                if read and j == 0:  # the sample the server sent on accepting us: the
+                    got = 0              # trigger, then IMU and ground truth (two writes)
                     try:
-                        tally.replies += len(link.feed(s.recv(65536)))
+                        while got < 3:
+                            got += len(link.feed(s.recv(65536)))
                     except TimeoutError:
                         pass
                     except OSError as exc:
                         tally.error(exc)
                         break
+                    finally:
+                        tally.replies += got
     return tally
 
 

@@ -276,16 +276,17 @@ class FlightNode:
                 # batched: one zenoh sample per sample halved the unpaced pair's speed
                 self._pub = zl.BatchPublisher(
                     session.declare_publisher(zl.key(self.sysid, zl.CONTROL_STATUS)))
+            # Everything built so far (NMPC, parameters, modules) is permanent: keep
+            # it out of the cyclic collector so a full collection cannot stall a step.
+            # Before connecting: the collection takes ~25 ms, the simulator would wait.
+            gc.collect()
+            gc.freeze()
             conn = self._connect()
             if conn is None:
                 if self.stop.is_set():
                     return 0
                 log.error("no simulator at tcp:%s:%d", *self.sim_addr)
                 return EXIT_SIM_LOST
-            # Everything built so far (NMPC, parameters, modules) is permanent: keep
-            # it out of the cyclic collector so a full collection cannot stall a step.
-            gc.collect()
-            gc.freeze()
             while True:
                 with conn:
                     why = self._serve(conn)

@@ -2,10 +2,10 @@
 
 As PX4 SITL: the simulator listens on TCP 127.0.0.1:4560+I and the flight
 stack connects. Every sample (500 Hz) the simulator sends, stamped with the
-sim ``time_usec``: HIL_SENSOR (IMU) and ODOMETRY (the noisy motion-capture
-state the controller uses, which is also the flight stack's trigger), then
-HIL_STATE_QUATERNION (ground truth, which the flight stack only keeps; sent
-after the trigger, its encoding overlaps with the flight stack's step). It
+sim ``time_usec``: ODOMETRY (the noisy motion-capture state the controller
+uses, which is also the flight stack's trigger), then HIL_SENSOR (IMU) and
+HIL_STATE_QUATERNION (ground truth), which the flight stack only keeps: sent
+after the trigger, their encoding overlaps with the flight stack's step. It
 receives HIL_ACTUATOR_CONTROLS.
 
 * Lockstep (default): physics advances past a sample only once the actuator
@@ -121,7 +121,7 @@ class SimServer:
         self._u_N = self.sim.truth().u_rotor  # held command (the scenario's trim)
         self._truth_seq = 0
         self._pub = None
-        self._pending: tuple[int, int, bytes] | None = None  # (k, time_usec, sample bytes)
+        self._pending: tuple | None = None  # (k, time_usec, trigger bytes, sensor sample)
 
     # -- zenoh ------------------------------------------------------------
     @staticmethod
@@ -223,24 +223,24 @@ class SimServer:
                 self._pub.flush()
 
     # -- HIL --------------------------------------------------------------
-    def _sample_bytes(self) -> tuple[int, bytes]:
-        """HIL_SENSOR and ODOMETRY of the current sample (the flight stack's trigger)."""
+    def _sample_bytes(self):
+        """ODOMETRY of the current sample (the flight stack's trigger): (time_usec, bytes,
+        the sensor sample for :meth:`_after_bytes`)."""
         s = self.sim.sample()
         t_usec = round(s.t * 1e6)
-        link = self._link
-        data = b"".join((
-            link.encode(mav.hil_sensor(t_usec, s.accel_B, s.omega_B, s.q_WB, s.p_W[2])),
-            link.encode(mav.odometry(t_usec, s.p_W, s.q_WB, s.v_W, s.omega_B)),
-        ))
-        return t_usec, data
+        return t_usec, self._link.encode(mav.odometry(t_usec, s.p_W, s.q_WB, s.v_W,
+                                                      s.omega_B)), s
 
-    def _truth_bytes(self, t_usec: int) -> bytes:
-        """HIL_STATE_QUATERNION (ground truth) of the current sample. It goes out after
-        the ODOMETRY: the flight stack only keeps it, so building it overlaps with the
-        flight stack's step instead of delaying the sample."""
+    def _after_bytes(self, t_usec: int, s) -> bytes:
+        """HIL_SENSOR (the IMU) and HIL_STATE_QUATERNION (ground truth) of the current
+        sample. They go out after the ODOMETRY: the flight stack only keeps them, so
+        building them overlaps with the flight stack's step instead of delaying it."""
         tr = self.sim.truth()
-        return self._link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W,
-                                                          tr.omega_B))
+        link = self._link
+        return b"".join((
+            link.encode(mav.hil_sensor(t_usec, s.accel_B, s.omega_B, s.q_WB, s.p_W[2])),
+            link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W, tr.omega_B)),
+        ))
 
     def _take_commands(self, messages, t_usec: int) -> bool:
         """Apply actuator messages; True when one answers sample t_usec."""
@@ -282,17 +282,17 @@ class SimServer:
                 if self._pending is not None and self._pending[0] == self.sim.k:
                     # Not answered before a disconnect: the same sample again (the
                     # measurement of t_k is drawn once, so reconnecting changes nothing).
-                    _, t_usec, data = self._pending
+                    _, t_usec, data, s = self._pending
                     fresh = False
                 else:
-                    t_usec, data = self._sample_bytes()
-                    self._pending = (self.sim.k, t_usec, data)
+                    t_usec, data, s = self._sample_bytes()
+                    self._pending = (self.sim.k, t_usec, data, s)
                     fresh = True
             try:
                 conn.sendall(data)
                 with self._lock:  # after the trigger: it overlaps with the flight stack's step
-                    truth = self._truth_bytes(t_usec)
-                conn.sendall(truth)
+                    after = self._after_bytes(t_usec, s)
+                conn.sendall(after)
             except OSError:
                 return "flight stack disconnected"
             if fresh:
