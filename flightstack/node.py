@@ -19,7 +19,6 @@ waits for a simulator to connect to again.
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import logging
@@ -236,11 +235,9 @@ class FlightNode:
                 self.stats.nmpc_over_inner_period += 1
         if self._pub is not None:
             # The prediction (21 x 13) only with the sample that computed it.
-            rec = st if st.nmpc_ran else dataclasses.replace(st, x_pred=None)
-            m_out = msgs.ControlStatusMsg.from_record(rec, self.controller.name,
-                                                      self._status_seq)
+            self._pub.put(msgs.encode_status_record(st, self.controller.name, self._status_seq,
+                                                    with_prediction=st.nmpc_ran))
             self._status_seq += 1
-            self._pub.put(msgs.encode(m_out))
             self.stats.status_published += 1
 
     def _serve(self, conn: socket.socket) -> str:

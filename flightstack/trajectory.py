@@ -61,6 +61,8 @@ class Hover:
         return f"Hover(p_W={self.p_W.tolist()}, yaw={self.yaw})"
 
     def state(self, t):
+        if type(t) is float:  # the per-sample call
+            return self.p_W.copy(), np.zeros(3), np.zeros(3), np.zeros(3)
         n = np.shape(t)
         p = np.broadcast_to(self.p_W, (*n, 3)).copy()
         return p, np.zeros((*n, 3)), np.zeros((*n, 3)), np.zeros((*n, 3))

@@ -343,6 +343,18 @@ _SAT = tuple(np.array([k & 1, k & 2, k & 4, k & 8], dtype=bool) for k in range(1
 
 def _enc_cs(m: ControlStatusMsg) -> bytes:
     _check_version(m)
+    return _pack_cs(m, m.controller, m.seq, m.x_pred)
+
+
+def encode_status_record(record: Any, controller: str, seq: int = 0,
+                         with_prediction: bool = True) -> bytes:
+    """The bytes of ``ControlStatusMsg.from_record(record, controller, seq)`` (without
+    x_pred unless ``with_prediction``), packed straight from the record: the flight
+    stack's 500 Hz path, without building the message."""
+    return _pack_cs(record, controller, seq, record.x_pred if with_prediction else None)
+
+
+def _pack_cs(m: Any, controller: str, seq: int, x) -> bytes:
     s = m.saturated
     try:
         if len(s) != 4:
@@ -350,7 +362,6 @@ def _enc_cs(m: ControlStatusMsg) -> bytes:
         mask = (1 if s[0] else 0) | (2 if s[1] else 0) | (4 if s[2] else 0) | (8 if s[3] else 0)
     except TypeError:
         raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {s!r}") from None
-    x = m.x_pred
     if x is None:
         rows, xp = 0, b""
     else:
@@ -360,7 +371,7 @@ def _enc_cs(m: ControlStatusMsg) -> bytes:
             raise EncodeError(f"ControlStatusMsg.x_pred: expected (N+1, {X_PRED_COLS}) with "
                               f"1..{MAX_X_PRED_ROWS} rows, got {x.shape}")
         rows, xp = x.shape[0], x.tobytes()  # C order, native little-endian float64
-    name = _s(m.controller, 255, "ControlStatusMsg.controller")
+    name = _s(controller, 255, "ControlStatusMsg.controller")
     u, pr, vr, wd, ta = m.u_rotor_N, m.p_ref_W, m.v_ref_W, m.omega_d_B, m.tau_a_B
     g, ev, ew, wu = m.gamma, m.e_v_W, m.e_omega_B, m.wrench_unallocated
     try:  # fast path: arrays of the right shapes
@@ -372,7 +383,8 @@ def _enc_cs(m: ControlStatusMsg) -> bytes:
         u, pr, vr, wd, ta, g, ev, ew, wu = _arrays(m, _CS_ARRAYS, _CS_SHAPES)
     try:
         fixed = _CS.pack(
-            MAGIC, m.TYPE_ID, m.VERSION, m.seq, m.t, *u.tolist(), *pr.tolist(), *vr.tolist(),
+            MAGIC, ControlStatusMsg.TYPE_ID, ControlStatusMsg.VERSION, seq, m.t, *u.tolist(),
+            *pr.tolist(), *vr.tolist(),
             m.T_d_N, *wd.tolist(), m.T_a_N, *ta.tolist(), m.k_t, *g.tolist(), *ev.tolist(),
             *ew.tolist(), *wu.tolist(), m.nmpc_solve_s, mask, 1 if m.nmpc_ran else 0,
             m.nmpc_status, rows, len(name),

@@ -239,3 +239,11 @@ def test_every_truncation_and_padding_of_a_batch_is_a_decode_error():
         pm.decode_all(bytes(bad_version))
     with pytest.raises(pm.EncodeError):
         pm.encode_batch([])
+
+
+def test_a_status_record_packs_to_the_messages_bytes():
+    m = _status()
+    assert pm.encode_status_record(m, m.controller, m.seq) == pm.encode(m)
+    bare = dataclasses.replace(m, x_pred=None)
+    assert pm.encode_status_record(m, m.controller, m.seq, with_prediction=False) == \
+        pm.encode(bare)
