@@ -119,6 +119,7 @@ class FlightNode:
         self.reconnect = reconnect
         self.f_max = params.vehicle.f_max_N
         self.inner_period_s = 1.0 / params.cascade.inner_rate_hz
+        self._period_us = round(1e6 * self.inner_period_s)  # the next sample's time_usec step
         self.nmpc_period_s = 1.0 / params.cascade.nmpc_rate_hz
         self.stats = NodeStats()
         self.stop = threading.Event()
@@ -239,6 +240,9 @@ class FlightNode:
                                                     with_prediction=st.nmpc_ran))
             self._status_seq += 1
             self.stats.status_published += 1
+        prep = getattr(self.controller, "prepare_next", None)
+        if prep is not None:  # the next sample's NMPC preparation, while the simulator steps
+            prep((od.time_usec + self._period_us) * 1e-6)
 
     def _serve(self, conn: socket.socket) -> str:
         # Polls for the next sample only while samples come faster than SPIN_S apart

@@ -70,6 +70,7 @@ class NmpcOuterLoop:
 
     def reset(self) -> None:
         self.nmpc.reset()
+        self._next = None  # (t, trajectory, window) prepared for the next sample
         self._landed = False
         self._k_last_nmpc: int | None = None
         self._T_d = self.vehicle.mass_kg * self.vehicle.g_m_s2
@@ -130,9 +131,13 @@ class NmpcOuterLoop:
         """
         k = round(meas.t / self.inner_dt)  # sample index
         ran = False
+        nxt, self._next = self._next, None
         if self._k_last_nmpc is None or k - self._k_last_nmpc >= self.nmpc_every:
-            ref = window(self.trajectory, meas.t, self.nmpc.dt, self.nmpc.N,
-                         self.vehicle.mass_kg, self.vehicle.g_m_s2)
+            if nxt is not None and nxt[0] == meas.t and nxt[1] is self.trajectory:
+                ref = nxt[2]  # prepared (prepare_next): the NMPC does only its feedback
+            else:
+                ref = window(self.trajectory, meas.t, self.nmpc.dt, self.nmpc.N,
+                             self.vehicle.mass_kg, self.vehicle.g_m_s2)
             t0 = time.perf_counter()  # the deadline check below is the only use
             out = self.nmpc.step(meas.as_x(), ref)
             self._nmpc_solve_s = time.perf_counter() - t0
@@ -147,6 +152,23 @@ class NmpcOuterLoop:
             self._T_d, self._omega_d = self._hover_fallback(meas)
             self._nmpc_status = STATUS_FALLBACK
         return ran
+
+    def prepare_next(self, t_next: float) -> None:
+        """Between samples: if the NMPC is due at the next sample (time ``t_next``, as
+        the next measurement will carry it), compute its reference window and run the
+        NMPC's preparation (Nmpc.prepare) now, off that sample's path. The next
+        sample's results are bit for bit those without it; a different time or a new
+        trajectory by then just means no preparation."""
+        self._next = None
+        if self._k_last_nmpc is None:
+            return
+        k = round(t_next / self.inner_dt)
+        if k - self._k_last_nmpc < self.nmpc_every:
+            return
+        ref = window(self.trajectory, t_next, self.nmpc.dt, self.nmpc.N,
+                     self.vehicle.mass_kg, self.vehicle.g_m_s2)
+        if self.nmpc.prepare(ref):
+            self._next = (t_next, self.trajectory, ref)
 
     def _watch_nmpc(self, status: int, solve_s: float) -> None:
         c = self.params.cascade

@@ -435,8 +435,9 @@ class Nmpc:
         self._info = np.zeros(3)
         bufs = (self._x0, self._Xg, self._Ug, self._XR, self._UR, self._Xo, self._Uo,
                 self._info)
+        self._direct: DirectRti | None = None
         if isinstance(fn, Path):  # the direct HPIPM library (nmpc_hpipm)
-            direct = DirectRti(fn, *bufs)
+            direct = self._direct = DirectRti(fn, *bufs)
             self._call, self._ret = direct, direct.ret
             self._qp_status, self._qp_iter, self._lib = direct.status, direct.iterations, direct
         else:
@@ -491,12 +492,39 @@ class Nmpc:
     def reset(self) -> None:
         """Forget the warm start: the next step starts cold from the reference."""
         self._ref_arrays = (None, None)  # the read-only window in _XR/_UR, if any
+        self._prepared = None  # (t0, x_ref, u_ref, steps) of the last prepare()
+        self._steps = 0
         self._warm = False
         self._t0 = 0.0
         self._X = np.zeros((self.N + 1, NX))
         self._U = np.zeros((self.N, NU))
 
     # -------------------------------------------------------------------- step
+
+    def prepare(self, ref: ReferenceWindow) -> bool:
+        """The RTI preparation for the next :meth:`step` on ``ref``, before x0 is known.
+
+        Everything the step needs but the measured state: the reference copied in,
+        the warm start shifted to ``ref.t0`` and, compiled, the whole QP but stage
+        0's dynamics (nmpc_hpipm). Called between samples it takes that work off the
+        sample's path; a :meth:`step` with the same ``ref`` (the same arrays, not
+        modified since) and no step in between then only does the feedback. The
+        results are bit for bit those of an unprepared step. Returns whether it
+        prepared (only warm, and for a valid ``ref``); never raises.
+        """
+        self._prepared = None
+        try:
+            if not self._warm or not self._valid_ref(ref):
+                return False
+            self._load_ref(ref)
+            self._shift(max(0.0, ref.t0 - self._t0) / self.dt)
+            if self._direct is not None and self._direct.prepare() != 0:
+                return False
+        except Exception:  # never raise inside the control loop
+            log.exception("nmpc: prepare failed")
+            return False
+        self._prepared = (ref.t0, ref.x_ref, ref.u_ref, self._steps)
+        return True
 
     def step(self, x0: np.ndarray, ref: ReferenceWindow) -> NmpcOutput:
         """One RTI step from the measured state x0 (13,) along the reference window."""
@@ -507,12 +535,21 @@ class Nmpc:
             return self._fallback(STATUS_INTERNAL, 0.0)
 
     def _valid(self, x0, ref) -> bool:
+        return self._valid_x0(x0) and self._valid_ref(ref)
+
+    @staticmethod
+    def _valid_x0(x0) -> bool:
+        try:
+            return (np.shape(x0) == (NX,) and bool(np.isfinite(x0).all())
+                    and np.linalg.norm(x0[3:7]) > 0.1)
+        except (TypeError, ValueError, AttributeError):
+            return False
+
+    def _valid_ref(self, ref) -> bool:
         N = self.N
         try:
             xr, ur = ref.x_ref, ref.u_ref
-            if not (np.shape(x0) == (NX,) and bool(np.isfinite(x0).all())
-                    and abs(ref.dt - self.dt) <= 1e-9 * self.dt and math.isfinite(ref.t0)
-                    and np.linalg.norm(x0[3:7]) > 0.1):
+            if not (abs(ref.dt - self.dt) <= 1e-9 * self.dt and math.isfinite(ref.t0)):
                 return False
             if xr is self._ref_arrays[0] and ur is self._ref_arrays[1]:
                 return True  # the read-only window checked and copied last time (Hover)
@@ -553,20 +590,23 @@ class Nmpc:
                           status, 0, float("nan"))
 
     def _step(self, x0: np.ndarray, ref: ReferenceWindow) -> NmpcOutput:
-        if not self._valid(x0, ref):
+        pr, self._prepared = self._prepared, None
+        self._steps += 1
+        prepared = (pr is not None and pr[0] == getattr(ref, "t0", None)
+                    and pr[1] is getattr(ref, "x_ref", None)
+                    and pr[2] is getattr(ref, "u_ref", None) and pr[3] == self._steps - 1
+                    and self._warm)  # the reference was checked by prepare()
+        if not (self._valid_x0(x0) and (prepared or self._valid_ref(ref))):
             return self._fallback(STATUS_BAD_INPUT, getattr(ref, "t0", float("nan")))
         x = self._x0
         np.copyto(x, x0)
         x[3:7] /= np.linalg.norm(x[3:7])
-        xr, ur = ref.x_ref, ref.u_ref
-        if xr is not self._ref_arrays[0] or ur is not self._ref_arrays[1]:
-            np.copyto(self._XR, xr)
-            np.copyto(self._UR, ur)
-            # read-only arrays cannot change: the same objects next time need no copy
-            ro = not (xr.flags.writeable or ur.flags.writeable)
-            self._ref_arrays = (xr, ur) if ro else (None, None)
+        if not prepared:
+            self._load_ref(ref)
         cold = not self._warm
-        if cold:
+        if prepared:
+            iters = 1  # reference and shifted warm start in place (prepare)
+        elif cold:
             # guess: the reference with node 0 = x0, quaternions on x0's hemisphere
             # node by node (q and -q are the same attitude; the cost of eq. 14 is
             # sign-invariant, the shooting gaps are not).
@@ -588,7 +628,10 @@ class Nmpc:
 
         n_qp, status = 0, STATUS_OK
         for it in range(iters):
-            self._call()
+            if prepared:
+                self._direct.feedback() if self._direct is not None else self._call()
+            else:
+                self._call()
             n = self._iterations()
             n_qp = -1 if n < 0 or n_qp < 0 else n_qp + n
             self.gn_iterations = it + 1
@@ -619,6 +662,15 @@ class Nmpc:
         self._t0 = float(ref.t0)
         return NmpcOutput(float(U[0, 0]), X[1, 10:13].copy(), U[0, 1:].copy(), X, U,
                           status, n_qp, kkt)
+
+    def _load_ref(self, ref) -> None:
+        xr, ur = ref.x_ref, ref.u_ref
+        if xr is not self._ref_arrays[0] or ur is not self._ref_arrays[1]:
+            np.copyto(self._XR, xr)
+            np.copyto(self._UR, ur)
+            # read-only arrays cannot change: the same objects next time need no copy
+            ro = not (xr.flags.writeable or ur.flags.writeable)
+            self._ref_arrays = (xr, ur) if ro else (None, None)
 
     def _iterations(self) -> int:
         if self._qp_iter is not None:

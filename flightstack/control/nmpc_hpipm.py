@@ -128,43 +128,78 @@ int nmpc_dyn(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_
 int nmpc_cost_x(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
                 int mem);
 
-/* One RTI step. X (13 x N+1) and U (4 x N) column-major (node by node), X[:, 0] ignored.
-   Returns 0; 1 when the solution is not finite; -1 when the workspace could not be set up. */
-int nmpc_rti_solve(const double* x0, const double* X, const double* U, const double* XR,
-                   const double* UR, double* X_new, double* U_new, double* info) {
-  static casadi_real work[@WORK@];
-  static casadi_int iwork[@IWORK@];
-  const casadi_real* a[4];
-  casadi_real* o[3];
-  int k, i, j;
-  double g_max = 0.0, b_max = 0.0, hdw_max = 0.0, viol = 0.0, cost = 0.0;
+static casadi_real work[@WORK@];
+static casadi_int iwork[@IWORK@];
+static double prep_b_max, prep_g_max;  /* the prepared stages' largest gap and gradient */
+static int prepared = 0;
+
+/* The dynamics of stage k at x_k: A_k, B_k and the shooting gap f_D(x_k, u_k) - x_{k+1}. */
+static double stage_dyn(int k, const double* xk, const double* X, const double* U) {
+  const casadi_real* a[2] = {xk, U + k * NUS};
+  casadi_real* o[3] = {f, A[k], B[k]};
+  double b_max = 0.0;
+  int i;
+  nmpc_dyn(a, o, iwork, work, 0);
+  for (i = 0; i < NXS; ++i) {
+    b[k][i] = f[i] - X[(k + 1) * NXS + i];
+    b_max = amax(b_max, fabs(b[k][i]));
+  }
+  return b_max;
+}
+
+/* Everything of stage k but its dynamics: node k+1's cost block, u_k's gradient and
+   bounds. None of it depends on the measurement. */
+static double stage_rest(int k, const double* X, const double* U, const double* XR,
+                         const double* UR) {
+  const casadi_real* a[2] = {X + (k + 1) * NXS, XR + (k + 1) * NXS};
+  casadi_real* o[2] = {Q[k + 1], q[k + 1]};
+  const double* uk = U + k * NUS;
+  double g_max = 0.0;
+  int i;
+  nmpc_cost_x(a, o, iwork, work, 0);
+  for (i = 0; i < NXS; ++i) {
+    Q[k + 1][i * NXS + i] += HESS_REG;
+    g_max = amax(g_max, fabs(q[k + 1][i]));
+  }
+  for (i = 0; i < NUS; ++i) {
+    r[k][i] = R_DIAG[i] * (uk[i] - UR[k * NUS + i]);
+    g_max = amax(g_max, fabs(r[k][i]));
+    lbu[k][i] = C_MIN[i] - uk[i];
+    ubu[k][i] = C_MAX[i] - uk[i];
+  }
+  return g_max;
+}
+
+/* RTI preparation: the whole QP but stage 0's dynamics (the only part that needs the
+   measured x_0), put into HPIPM. X (13 x N+1) and U (4 x N) column-major (node by node),
+   X[:, 0] ignored. Returns 0, or -1 when the workspace could not be set up. */
+int nmpc_rti_prepare(const double* X, const double* U, const double* XR, const double* UR) {
+  int k;
   if (!ready && setup()) return -1;
+  prep_b_max = prep_g_max = 0.0;
   for (k = 0; k < NN; ++k) {
-    const double* xk = k == 0 ? x0 : X + k * NXS;
-    const double* uk = U + k * NUS;
-    a[0] = xk; a[1] = uk;
-    o[0] = f; o[1] = A[k]; o[2] = B[k];
-    nmpc_dyn(a, o, iwork, work, 0);
-    for (i = 0; i < NXS; ++i) {  /* the shooting gap f_D(x_k, u_k) - x_{k+1} */
-      b[k][i] = f[i] - X[(k + 1) * NXS + i];
-      b_max = amax(b_max, fabs(b[k][i]));
-    }
-    a[0] = X + (k + 1) * NXS; a[1] = XR + (k + 1) * NXS;
-    o[0] = Q[k + 1]; o[1] = q[k + 1];
-    nmpc_cost_x(a, o, iwork, work, 0);
-    for (i = 0; i < NXS; ++i) {
-      Q[k + 1][i * NXS + i] += HESS_REG;
-      g_max = amax(g_max, fabs(q[k + 1][i]));
-    }
-    for (i = 0; i < NUS; ++i) {
-      r[k][i] = R_DIAG[i] * (uk[i] - UR[k * NUS + i]);
-      g_max = amax(g_max, fabs(r[k][i]));
-      lbu[k][i] = C_MIN[i] - uk[i];
-      ubu[k][i] = C_MAX[i] - uk[i];
-    }
+    if (k > 0) prep_b_max = amax(prep_b_max, stage_dyn(k, X + k * NXS, X, U));
+    prep_g_max = amax(prep_g_max, stage_rest(k, X, U, XR, UR));
   }
   d_ocp_qp_set_all(hA, hB, hb, hQ, hS, hR, hq, hr, NULL, NULL, NULL, hidxbu, hlbu, hubu,
                    NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, &qp);
+  prepared = 1;
+  return 0;
+}
+
+/* RTI feedback: stage 0's dynamics at the measured x0, the QP solve and the update.
+   Needs nmpc_rti_prepare on the same X, U, XR, UR first. Returns 0; 1 when the solution
+   is not finite; -2 when nothing was prepared. */
+int nmpc_rti_feedback(const double* x0, const double* X, const double* U, const double* XR,
+                      const double* UR, double* X_new, double* U_new, double* info) {
+  int k, i, j;
+  double g_max = prep_g_max, b_max, hdw_max = 0.0, viol = 0.0, cost = 0.0;
+  (void) XR; (void) UR;
+  if (!prepared) return -2;
+  prepared = 0;
+  b_max = amax(prep_b_max, stage_dyn(0, x0, X, U));
+  d_ocp_qp_set_B(0, B[0], &qp);
+  d_ocp_qp_set_b(0, b[0], &qp);
   d_ocp_qp_ipm_solve(&qp, &sol, &arg, &ws);
   d_ocp_qp_ipm_get_status(&ws, &nmpc_qp_status);
   d_ocp_qp_ipm_get_iter(&ws, &nmpc_qp_iter);
@@ -200,6 +235,13 @@ int nmpc_rti_solve(const double* x0, const double* X, const double* U, const dou
   for (i = 0; i < NUS * NN; ++i) sum += U_new[i];
   for (i = 0; i < NXS * (NN + 1); ++i) sum += X_new[i];
   return isfinite(sum) && isfinite(info[0]) && isfinite(info[1]) ? 0 : 1;
+}
+
+/* One RTI step: preparation and feedback. */
+int nmpc_rti_solve(const double* x0, const double* X, const double* U, const double* XR,
+                   const double* UR, double* X_new, double* U_new, double* info) {
+  int ret = nmpc_rti_prepare(X, U, XR, UR);
+  return ret ? ret : nmpc_rti_feedback(x0, X, U, XR, UR, X_new, U_new, info);
 }
 """
 
@@ -293,12 +335,27 @@ class DirectRti:
                 raise ValueError("DirectRti: buffers must be C-contiguous float64")
         self._ptrs = tuple(a.ctypes.data for a in self._arrays)
         self._fn = fn
+        self._prep = self.lib.nmpc_rti_prepare
+        self._prep.restype = ctypes.c_int
+        self._prep.argtypes = [ctypes.c_void_p] * 4
+        self._feedback = self.lib.nmpc_rti_feedback
+        self._feedback.restype = ctypes.c_int
+        self._feedback.argtypes = [ctypes.c_void_p] * 8
         self.status = ctypes.c_int.in_dll(self.lib, "nmpc_qp_status")
         self.iterations = ctypes.c_int.in_dll(self.lib, "nmpc_qp_iter")
         self._ret = 0
 
     def __call__(self) -> None:
+        """Preparation and feedback (one whole RTI step)."""
         self._ret = self._fn(*self._ptrs)
+
+    def prepare(self) -> int:
+        """The RTI preparation on X, U, X_ref, U_ref (everything but x0's stage)."""
+        return self._prep(*self._ptrs[1:5])
+
+    def feedback(self) -> None:
+        """The RTI feedback with x0, after :meth:`prepare` on unchanged buffers."""
+        self._ret = self._feedback(*self._ptrs)
 
     def ret(self) -> int:
         return self._ret
