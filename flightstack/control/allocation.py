@@ -124,29 +124,41 @@ class Allocator:
 
     def allocate(self, T_a: float, tau_a_B: np.ndarray) -> AllocationOutput:
         """Rotor thrusts for the wrench [T_a, tau_a_B] (N, N m body)."""
+        return self.output(self.solve(T_a, tau_a_B))
+
+    def solve(self, T_a: float, tau_a_B) -> tuple:
+        """:meth:`allocate` without building its output: (u, w, status), u and w as
+        float lists on the usual path (the flight stack's 500 Hz path; :meth:`output`
+        makes the AllocationOutput of it)."""
         w0 = float(T_a)
         w1, w2, w3 = tau_a_B.tolist() if type(tau_a_B) is np.ndarray else map(float, tau_a_B)
         wl = [w0, w1, w2, w3]
         if not all(x - x == 0.0 for x in wl):  # NaN or inf
             w = np.array(wl)
             w_safe = np.where(np.isfinite(w), w, self._w_hover)
-            u = np.clip(self._G_pinv @ w_safe, self.f_min, self.f_max)
-            return self._output(u, w, STATUS_BAD_INPUT)
+            return np.clip(self._G_pinv @ w_safe, self.f_min, self.f_max), w, STATUS_BAD_INPUT
         # unconstrained optimum of eq. 25 (plain floats: a 4x4 product)
         ul = [k0 * w0 + k1 * w1 + k2 * w2 + k3 * w3 for k0, k1, k2, k3 in self._K_unc_list]
         if self.fast_path:
             f_min, f_max = self.f_min, self.f_max
             if min(ul) >= f_min and max(ul) <= f_max:
-                return self._output_floats(ul, wl, STATUS_OK)  # no bound active: the optimum
+                return ul, wl, STATUS_OK  # no bound active: the optimum
             # guess the active set from the bounds u_unc violates; keep it only if the
             # KKT conditions hold (then it is the exact optimum, no OSQP call needed)
             b = [k0 * w0 + k1 * w1 + k2 * w2 + k3 * w3 for k0, k1, k2, k3 in self._K_b_list]
             u = self._kkt([x < f_min for x in ul], [x > f_max for x in ul], b)
             if u is not None:
-                return self._output(u, np.array(wl), STATUS_OK)
+                return u, wl, STATUS_OK
         w = np.array(wl)
         u, status = self._solve_qp(w)
-        return self._output(u, w, status)
+        return u, w, status
+
+    def output(self, solved: tuple) -> AllocationOutput:
+        """The AllocationOutput of a :meth:`solve` result."""
+        u, w, status = solved
+        if type(u) is list:
+            return self._output_floats(u, w, status)
+        return self._output(u, np.asarray(w, dtype=float), status)
 
     def _solve_qp(self, w: np.ndarray) -> tuple[np.ndarray, int]:
         try:

@@ -278,10 +278,17 @@ class DcaCascade(NmpcOuterLoop):
         if self._landed:  # k_t = k_t_init, gamma = gamma_0, reference models on the state
             self.thrust.reset()
             self.rate.reset()
-        th = self.thrust.step(self._T_d, z_B_W(meas.q_WB), meas.v_W, dt,
-                              freeze=self._landed or not self.adapt_thrust)
-        rt = self.rate.step(self._omega_d, meas.omega_B, dt,
-                            freeze=self._landed or not self.adapt_rate)
-        al = self.alloc.allocate(th.T_a, rt.tau_a_B)
-        return al.u, (meas, al, ran, th.T_a, rt.tau_a_B, th.k_t, rt.gamma, th.e_v_W,
-                      rt.e_omega_B)
+        # The blocks' float paths (update/solve): no arrays or records on the sample's
+        # path; status() makes them afterwards.
+        T_a, k_t, e_v, _ = self.thrust.update(self._T_d, z_B_W(meas.q_WB), meas.v_W, dt,
+                                              freeze=self._landed or not self.adapt_thrust)
+        tau, gamma, e_w, _, _ = self.rate.update(self._omega_d, meas.omega_B, dt,
+                                                 freeze=self._landed or not self.adapt_rate)
+        solved = self.alloc.solve(T_a, tau)
+        return np.array(solved[0], dtype=float), (meas, solved, ran, T_a, tau, k_t, gamma,
+                                                  e_v, e_w)
+
+    def status(self) -> ControlStatus:
+        meas, solved, ran, T_a, tau, k_t, gamma, e_v, e_w = self._status_args
+        return self._status(meas, self.alloc.output(solved), ran, T_a, np.array(tau), k_t,
+                            np.array(gamma), np.array(e_v), np.array(e_w))

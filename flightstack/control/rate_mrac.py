@@ -136,9 +136,28 @@ class RateMrac:
 
     def reset(self) -> None:
         """gamma back to gamma_0; omega_m is re-initialised from the next measured omega."""
-        self.delta_gamma = np.zeros(NGAMMA)
-        self.omega_m_B = np.zeros(3)
+        self._dg = [0.0] * NGAMMA
+        self._wm = [0.0, 0.0, 0.0]
         self._started = False
+
+    @property
+    def delta_gamma(self) -> np.ndarray:
+        """gamma - gamma_0 (8,)."""
+        return np.array(self._dg)
+
+    @delta_gamma.setter
+    def delta_gamma(self, value) -> None:
+        v = np.asarray(value, dtype=float).reshape(NGAMMA)
+        self._dg = v.tolist()
+
+    @property
+    def omega_m_B(self) -> np.ndarray:
+        """Reference-model rate omega_m, rad/s (body)."""
+        return np.array(self._wm)
+
+    @omega_m_B.setter
+    def omega_m_B(self, value) -> None:
+        self._wm = _floats3(np.asarray(value, dtype=float))
 
     @property
     def gamma(self) -> np.ndarray:
@@ -153,19 +172,26 @@ class RateMrac:
         Returns tau_a with gamma held over [t, t + dt), then advances omega_m and,
         unless freeze, gamma to t + dt.
         """
+        tau, gamma, e, wm, phi = self.update(omega_d_B, omega_B, dt, freeze)
+        return RateMracOutput(tau_a_B=np.array(tau), gamma=np.array(gamma),
+                              omega_m_B=np.array(wm), e_omega_B=np.array(e), phi=np.array(phi))
+
+    def update(self, omega_d_B, omega_B, dt: float, freeze: bool = False):
+        """:meth:`step` in plain floats: (tau_a_B, gamma, e_omega_B, omega_m_B, phi) as
+        tuples/lists (the flight stack's 500 Hz path; ``step`` wraps it)."""
         # Plain floats (numpy calls on 3- and 8-vectors cost more than the arithmetic);
         # varphi^T and varphi are written out from eq. 21's matrix (varphi_T above).
         d0, d1, d2 = _floats3(omega_d_B)
         w0, w1, w2 = _floats3(omega_B)
         finite = all(x - x == 0.0 for x in (d0, d1, d2, w0, w1, w2))  # NaN/inf give NaN
         if not self._started and finite:
-            self.omega_m_B = np.array((w0, w1, w2))  # start on the measured rate: e_omega = 0
+            self._wm = [w0, w1, w2]  # start on the measured rate: e_omega = 0
             self._started = True
 
-        omega_m_B = self.omega_m_B
-        m0, m1, m2 = omega_m_B.tolist()
+        wm = self._wm
+        m0, m1, m2 = wm
         g0 = self._gamma_0
-        dg = self.delta_gamma.tolist()
+        dg = self._dg
         gamma = [a + b for a, b in zip(g0, dg, strict=True)]
         e0, e1, e2 = w0 - m0, w1 - m1, w2 - m2  # e_omega = omega - omega_m
         K0, K1, K2 = self._K
@@ -189,19 +215,19 @@ class RateMrac:
                     # projection: gamma_min <= gamma_0 + delta <= gamma_max
                     g = a0 + (decay * d + dt * G * v)
                     new.append((hi if g > hi else (g if g > lo else lo)) - a0)
-                self.delta_gamma = np.array(new)
+                self._dg = new
             # eq. 18: omega_m' = K_omega (omega_d - omega_m) + L_omega (omega - omega_m)
             if dt != self._dt:  # 1 - exp(-K dt), 1 - exp(-L dt), cached for the fixed step
                 self._dt = dt
                 self._c_K = (-np.expm1(-self.K_omega * dt)).tolist()
                 self._c_L = (-np.expm1(-self.L_omega * dt)).tolist()
             cK, cL = self._c_K, self._c_L
-            self.omega_m_B = np.array((m0 + cK[0] * (d0 - m0) + cL[0] * e0,
-                                       m1 + cK[1] * (d1 - m1) + cL[1] * e1,
-                                       m2 + cK[2] * (d2 - m2) + cL[2] * e2))
+            self._wm = [m0 + cK[0] * (d0 - m0) + cL[0] * e0,
+                        m1 + cK[1] * (d1 - m1) + cL[1] * e1,
+                        m2 + cK[2] * (d2 - m2) + cL[2] * e2]
 
-        return RateMracOutput(tau_a_B=np.array(tau), gamma=np.array(gamma), omega_m_B=omega_m_B,
-                              e_omega_B=np.array((e0, e1, e2)), phi=np.array((p1, p2, p3)))
+        return tau, gamma, (e0, e1, e2), wm, (p1, p2, p3)
+
 
 
 def _floats3(v) -> list[float]:

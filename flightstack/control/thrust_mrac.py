@@ -84,8 +84,17 @@ class ThrustMrac:
     def reset(self) -> None:
         """Back to k_t_init; v_m is re-initialised from the next measured v."""
         self.k_t = float(self.params.k_t_init)
-        self.v_m_W = np.zeros(3)
+        self._v_m = [0.0, 0.0, 0.0]
         self._started = False
+
+    @property
+    def v_m_W(self) -> np.ndarray:
+        """Reference-model velocity v_m, m/s (world)."""
+        return np.array(self._v_m)
+
+    @v_m_W.setter
+    def v_m_W(self, value) -> None:
+        self._v_m = _floats3(np.asarray(value, dtype=float))
 
     def step(
         self, T_d: float, z_B_W: np.ndarray, v_W: np.ndarray, dt: float, freeze: bool = False
@@ -95,6 +104,12 @@ class ThrustMrac:
         Returns T_a = k_t T_d with the gain held over [t, t + dt), then advances
         k_t and v_m to t + dt.
         """
+        T_a, k_t, e_v, v_m = self.update(T_d, z_B_W, v_W, dt, freeze)
+        return ThrustMracOutput(T_a=T_a, k_t=k_t, v_m_W=np.array(v_m), e_v_W=np.array(e_v))
+
+    def update(self, T_d: float, z_B_W, v_W, dt: float, freeze: bool = False):
+        """:meth:`step` in plain floats: (T_a, k_t, e_v_W, v_m_W) with the two vectors as
+        3-tuples (what the flight stack's 500 Hz path uses; ``step`` wraps it)."""
         # Plain floats: a few 3-vectors per sample, where numpy calls cost more than the
         # arithmetic (bench/perf.py's inner step). The same equations as written above.
         T_d = float(T_d)
@@ -102,12 +117,12 @@ class ThrustMrac:
         v0, v1, v2 = _floats3(v_W)
         finite = _finite(T_d, z0, z1, z2, v0, v1, v2)
         if not self._started and finite:
-            self.v_m_W = np.array((v0, v1, v2))  # start on the measured velocity: e_v = 0
+            self._v_m = [v0, v1, v2]  # start on the measured velocity: e_v = 0
             self._started = True
 
         k_t = self.k_t
-        v_m_W = self.v_m_W
-        m0, m1, m2 = v_m_W.tolist()
+        v_m = self._v_m
+        m0, m1, m2 = v_m
         T_a = k_t * T_d  # eq. 15: T_a = k_t T_d
         t0, t1, t2 = T_d * z0, T_d * z1, T_d * z2  # t_d = T_d z_B, N (world)
         e0, e1, e2 = v0 - m0, v1 - m1, v2 - m2  # e_v = v - v_m
@@ -124,10 +139,10 @@ class ThrustMrac:
                 self._dt, self._c_L = dt, (-np.expm1(-self.L_t * dt)).tolist()
             c0, c1, c2 = self._c_L
             m, g = self.m, self.g
-            self.v_m_W = np.array((m0 + dt * (t0 / m) + c0 * e0, m1 + dt * (t1 / m) + c1 * e1,
-                                   m2 + dt * (t2 / m - g) + c2 * e2))
+            self._v_m = [m0 + dt * (t0 / m) + c0 * e0, m1 + dt * (t1 / m) + c1 * e1,
+                         m2 + dt * (t2 / m - g) + c2 * e2]
 
-        return ThrustMracOutput(T_a=T_a, k_t=k_t, v_m_W=v_m_W, e_v_W=np.array((e0, e1, e2)))
+        return T_a, k_t, (e0, e1, e2), v_m
 
 
 def _floats3(v) -> list[float]:
