@@ -145,7 +145,9 @@ _S = 0.7071067811865476  # sqrt(1/2)
 def _floats(v, n: int, name: str) -> list[float]:
     """``n`` finite floats (float32 range) of a vector, as a list; ValueError otherwise."""
     try:
-        vals = v.reshape(-1).tolist() if type(v) is np.ndarray else [float(x) for x in v]
+        tv = type(v)
+        vals = v.reshape(-1).tolist() if tv is np.ndarray else (
+            v if tv is list and all(type(x) is float for x in v) else [float(x) for x in v])
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{name}: not a float vector: {exc}") from None
     if len(vals) != n:
@@ -330,7 +332,12 @@ def _cov(lin: float | None, ang: float | None) -> list[float]:
     return c
 
 
-def odometry(
+def odometry(*args, **kwargs):
+    """``ODOMETRY`` (motion capture): the message of :func:`odometry_args`."""
+    return mavlink.MAVLink_odometry_message(*odometry_args(*args, **kwargs))
+
+
+def odometry_args(
     time_usec: int,
     p_ENU,
     q_WB,
@@ -351,6 +358,7 @@ def odometry(
     (MAVLink spec: child_frame_id is the twist's frame). ``"local"``:
     child_frame_id LOCAL_NED, (vx, vy, vz) local NED. Covariances are
     isotropic diagonal variances (unknown -> NaN first element, as the spec).
+    Returns the message's fields in its constructor's order (for ``Link.encode_args``).
     """
     t = _time(time_usec)
     p = _enu_ned(_floats(p_ENU, 3, "p_ENU"))
@@ -364,11 +372,9 @@ def odometry(
         child = mavlink.MAV_FRAME_LOCAL_NED
     else:
         raise ValueError(f"velocity_frame must be 'body' or 'local', got {velocity_frame!r}")
-    return mavlink.MAVLink_odometry_message(
-        t, mavlink.MAV_FRAME_LOCAL_NED, child, *p, q, *v, *w,
-        _cov(pos_var_m2, att_var_rad2), _cov(vel_var_m2_s2, rate_var_rad2_s2),
-        int(reset_counter) % 256, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, int(quality),
-    )
+    return (t, mavlink.MAV_FRAME_LOCAL_NED, child, *p, q, *v, *w,
+            _cov(pos_var_m2, att_var_rad2), _cov(vel_var_m2_s2, rate_var_rad2_s2),
+            int(reset_counter) % 256, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, int(quality))
 
 
 def decode_odometry(msg) -> Odometry:
@@ -497,13 +503,19 @@ def hil_actuator_controls(time_usec: int, u01, armed: bool, lockstep: bool = Tru
 
 def decode_actuators(msg) -> tuple[int, np.ndarray, bool]:
     """HIL_ACTUATOR_CONTROLS -> (time_usec, u01 (4,), armed); u01 is 0 when disarmed."""
+    t, u, armed = decode_actuators_list(msg)
+    return t, _arr(u), armed
+
+
+def decode_actuators_list(msg) -> tuple[int, list[float], bool]:
+    """:func:`decode_actuators` with u01 as a float list (the simulator's 500 Hz path)."""
     _expect(msg, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, "HIL_ACTUATOR_CONTROLS")
     u = _chk(list(msg.controls[:4]), "controls", 1.0 + U01_TOL)
     if min(u) < -U01_TOL:
         raise HilDecodeError(f"controls {u} below 0")
     armed = bool(msg.mode & HIL_MODE_ARMED)
     u = [min(1.0, max(0.0, x)) for x in u] if armed else [0.0] * 4
-    return int(msg.time_usec), _arr(u), armed
+    return int(msg.time_usec), u, armed
 
 
 def is_lockstep(msg) -> bool:
@@ -595,6 +607,12 @@ class _Layout:
                         else f"v[{wire[f][0]}]" for f in cls.fieldnames)
         # Generated once per type from pymavlink's metadata (as namedtuple does).
         self.payload = eval(f"lambda m: _pack({get})", {"_pack": cls.unpacker.pack})  # noqa: S307
+        pos = {f: i for i, f in enumerate(cls.fieldnames)}
+        get_args = ", ".join(f"*a[{pos[f]}]" if n else f"a[{pos[f]}]"
+                             for f, n in zip(cls.ordered_fieldnames, cls.array_lengths,
+                                             strict=True))
+        self.payload_args = eval(f"lambda a: _pack({get_args})",  # noqa: S307
+                                 {"_pack": cls.unpacker.pack})
         self.record = eval(f"lambda v: _new(_T, ({put},))",  # noqa: S307
                            {"_new": tuple.__new__, "_T": self.type})
 
@@ -683,11 +701,26 @@ class Link:
         self.bytes_out += len(buf)
         return buf
 
+    def encode_args(self, cls, args: tuple) -> bytes:
+        """``encode(cls(*args))`` without building the message (a fast id on a link
+        without signing; otherwise it does build it)."""
+        lay = self._fast_tx.get(cls.id) if self._fast_tx else None
+        if lay is None:
+            return self.encode(cls(*args))
+        try:
+            payload = lay.payload_args(args)
+        except (struct.error, TypeError, IndexError) as exc:
+            raise ValueError(f"cannot pack {cls.msgname}: {exc}") from exc
+        return self._frame_fast(lay, payload)
+
     def _encode_fast(self, lay: _Layout, msg) -> bytes:
         try:
             payload = lay.payload(msg)
         except (struct.error, TypeError) as exc:
             raise ValueError(f"cannot pack {msg.get_type()}: {exc}") from exc
+        return self._frame_fast(lay, payload)
+
+    def _frame_fast(self, lay: _Layout, payload: bytes) -> bytes:
         payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 payload truncation
         mav = self.mav
         msg_id = lay.id

@@ -60,6 +60,13 @@ class Sensors:
     ) -> SensorSample:
         """One sample; the vectors are numpy arrays, computed in plain floats (a few
         3-vectors: about 5x faster than numpy calls)."""
+        p, q, v, w, a = self.sample_lists(p_W, q_WB, v_W, omega_B, a_W, g)
+        return SensorSample(t=t, p_W=np.array(p), q_WB=np.array(q), v_W=np.array(v),
+                            omega_B=np.array(w), accel_B=np.array(a))
+
+    def sample_lists(self, p_W, q_WB, v_W, omega_B, a_W, g: float) -> tuple[list, ...]:
+        """:meth:`sample`'s (p_W, q_WB, v_W, omega_B, accel_B) as float lists (the
+        simulator's 500 Hz path, which packs them straight into MAVLink)."""
         s = self.params
         n = self._draw()
         w, x, y, z = q_WB.tolist()
@@ -88,11 +95,8 @@ class Sensors:
         p0, p1, p2 = p_W.tolist()
         v0, v1, v2 = v_W.tolist()
         w0, w1, w2 = omega_B.tolist()
-        return SensorSample(
-            t=t,
-            p_W=np.array((p0 + sp * n[0], p1 + sp * n[1], p2 + sp * n[2])),
-            q_WB=np.array((qw * qn, qx * qn, qy * qn, qz * qn)),
-            v_W=np.array((v0 + sv * n[3], v1 + sv * n[4], v2 + sv * n[5])),
-            omega_B=np.array((w0 + so * n[9], w1 + so * n[10], w2 + so * n[11])),
-            accel_B=np.array((f0 + sa * n[12], f1 + sa * n[13], f2 + sa * n[14])),
-        )
+        return ([p0 + sp * n[0], p1 + sp * n[1], p2 + sp * n[2]],
+                [qw * qn, qx * qn, qy * qn, qz * qn],
+                [v0 + sv * n[3], v1 + sv * n[4], v2 + sv * n[5]],
+                [w0 + so * n[9], w1 + so * n[10], w2 + so * n[11]],
+                [f0 + sa * n[12], f1 + sa * n[13], f2 + sa * n[14]])

@@ -55,6 +55,7 @@ log = logging.getLogger("sitl")
 
 HIL_PORT_BASE = 4560
 SIM_COMPONENT = 1  # the simulator's MAVLink component id on the HIL link
+_ODOMETRY = mav.mavlink.MAVLink_odometry_message
 SPIN_S = 2e-3  # longest poll for an answer in unpaced lockstep (protocols.wait)
 MAX_EVENTS = 1000  # payload/reset events kept for the summary (a query flood stays bounded)
 
@@ -226,10 +227,9 @@ class SimServer:
     def _sample_bytes(self):
         """ODOMETRY of the current sample (the flight stack's trigger): (time_usec, bytes,
         the sensor sample for :meth:`_after_bytes`)."""
-        s = self.sim.sample()
-        t_usec = round(s.t * 1e6)
-        return t_usec, self._link.encode(mav.odometry(t_usec, s.p_W, s.q_WB, s.v_W,
-                                                      s.omega_B)), s
+        t_usec = round(self.sim.t * 1e6)
+        s = self.sim.sample_lists()  # (p_W, q_WB, v_W, omega_B, accel_B), float lists
+        return t_usec, self._link.encode_args(_ODOMETRY, mav.odometry_args(t_usec, *s[:4])), s
 
     def _after_bytes(self, t_usec: int, s) -> bytes:
         """HIL_SENSOR (the IMU) and HIL_STATE_QUATERNION (ground truth) of the current
@@ -237,8 +237,9 @@ class SimServer:
         building them overlaps with the flight stack's step instead of delaying it."""
         tr = self.sim.truth()
         link = self._link
+        p, q, _, w, a = s
         return b"".join((
-            link.encode(mav.hil_sensor(t_usec, s.accel_B, s.omega_B, s.q_WB, s.p_W[2])),
+            link.encode(mav.hil_sensor(t_usec, a, w, q, p[2])),
             link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W, tr.omega_B)),
         ))
 
@@ -249,7 +250,7 @@ class SimServer:
             if m.get_msgId() != mav.mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                 continue
             try:
-                t_cmd, u01, _armed = mav.decode_actuators(m)
+                t_cmd, u01, _armed = mav.decode_actuators_list(m)
             except mav.HilDecodeError as exc:
                 self.stats.bad_commands += 1
                 log.warning("bad actuator message ignored: %s", exc)
@@ -257,8 +258,9 @@ class SimServer:
             self.stats.commands += 1
             if t_cmd > t_usec:
                 continue  # from the future: not ours (a stale reset); ignore
+            f_max = self.f_max
             with self._lock:
-                self._u_N = u01 * self.f_max
+                self._u_N = [x * f_max for x in u01]
             if t_cmd == t_usec:
                 answered = True
         return answered

@@ -169,7 +169,11 @@ class Simulation:
         """Hold rotor thrust commands (N), clipped to the rotor's range; NaN -> minimum."""
         lo, hi = self.airframe.f_min_N, self.airframe.f_max_N
         u = self.stepper.u
-        for i, x in enumerate(np.asarray(u_rotor_N, dtype=float).tolist()):
+        vals = u_rotor_N if type(u_rotor_N) is list else (
+            np.asarray(u_rotor_N, dtype=float).tolist())
+        if len(vals) != 4:
+            raise ValueError(f"expected 4 rotor commands, got {len(vals)}")
+        for i, x in enumerate(vals):
             # NaN fails both comparisons: it becomes lo, as -inf does; +inf becomes hi
             u[i] = hi if x >= hi else (x if x > lo else lo)
 
@@ -248,6 +252,14 @@ class Simulation:
         a_W = self.stepper.derivative()[dyn.V_W]
         return self.sensors.sample(self.t, x[dyn.P_W], x[dyn.Q_WB], x[dyn.V_W],
                                    x[dyn.OMEGA_B], a_W, self.g)
+
+    def sample_lists(self) -> tuple[list, ...]:
+        """:meth:`sample`'s vectors (p_W, q_WB, v_W, omega_B, accel_B) as float lists;
+        the same draw from the same noise stream."""
+        x = self.stepper.x
+        a_W = self.stepper.derivative()[dyn.V_W]
+        return self.sensors.sample_lists(x[dyn.P_W], x[dyn.Q_WB], x[dyn.V_W],
+                                         x[dyn.OMEGA_B], a_W, self.g)
 
     @property
     def diverged(self) -> bool:

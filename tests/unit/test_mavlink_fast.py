@@ -159,3 +159,19 @@ def test_odometry_straight_path_is_the_checked_decoder():
             assert got.time_usec == want.time_usec
             for a, b_ in zip(got[1:], want[1:], strict=True):
                 assert np.array_equal(a, b_)  # bit for bit
+
+
+def test_encode_args_is_encode_of_the_message():
+    rng = np.random.default_rng(9)
+    a, b = mav.Link(3, 1, fast_ids=mav.FAST_IDS_HIL), mav.Link(3, 1, fast_ids=mav.FAST_IDS_HIL)
+    slow = mav.Link(3, 1)  # no fast layouts: encode_args builds the message
+    for i in range(200):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        args = mav.odometry_args(i, list(rng.standard_normal(3)), list(q),
+                                 list(rng.standard_normal(3)), list(rng.standard_normal(3)))
+        want = a.encode(M.MAVLink_odometry_message(*args))
+        assert b.encode_args(M.MAVLink_odometry_message, args) == want
+        assert slow.encode_args(M.MAVLink_odometry_message, args) == want
+    with pytest.raises(ValueError, match="cannot pack"):
+        b.encode_args(M.MAVLink_odometry_message, args[:5])

@@ -92,3 +92,15 @@ def test_samples_match_the_numpy_model_on_the_15_at_a_time_stream():
         want = _reference_sample(ref_rng.standard_normal(15), i * 0.002, p, q, v, w, a, G0)
         worst = max(worst, float(np.abs(got - want).max()))
     assert worst < 1e-12
+
+
+def test_sample_lists_is_sample_without_the_arrays():
+    a, b = Sensors(S, 4), Sensors(S, 4)
+    q = quat_exp(np.array([0.1, 0.2, -0.3]))
+    for _ in range(600):
+        x = (np.array([1.0, 2.0, 3.0]), q, np.array([0.5, 0, 0]), np.array([0.1, 0.2, 0.3]),
+             np.array([0.0, 0.3, 0.0]))
+        s = a.sample(0.0, *x, G0)
+        lists = b.sample_lists(*x, G0)
+        for arr, lst in zip((s.p_W, s.q_WB, s.v_W, s.omega_B, s.accel_B), lists, strict=True):
+            assert arr.tolist() == lst
