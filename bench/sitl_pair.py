@@ -33,7 +33,7 @@ from protocols import messages as msgs
 from protocols import zenoh_link as zl
 from protocols.cli import Parser, nonnegative_float, positive_float
 
-from .common import write_json
+from .common import print_table, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -233,6 +233,31 @@ def metrics(truth: list[msgs.TruthMsg], status: list[msgs.ControlStatusMsg]) -> 
             "failed": bool(e_p.max() > 5.0 or not np.isfinite(e_p).all())}
 
 
+def profile(sim_stats: dict, fs_stats: dict) -> dict:
+    """Where the wall time of a sample goes (us per sample, means), from both processes'
+    own accounting. In lockstep the answer path is: the simulator builds the sample
+    (``sim_compute``), the flight stack answers it (``fs_answer``), and the rest of the
+    wall time is the transport both ways (``transport``); ``sim_post`` and ``fs_post``
+    (``fs_prepare`` included) run while the other process works."""
+    n = sim_stats.get("samples") or 0
+    m = fs_stats.get("samples") or 0
+    if not n or not m:
+        return {}
+    wall = 1e6 * sim_stats.get("wall_s", 0.0) / n
+    out = {
+        "wall": wall,
+        "sim_compute": 1e6 * sim_stats.get("compute_s", 0.0) / n,
+        "sim_post": 1e6 * sim_stats.get("post_s", 0.0) / n,
+        "sim_wait": 1e6 * sim_stats.get("wait_s", 0.0) / n,
+        "fs_answer": 1e6 * fs_stats.get("answer_s", 0.0) / m,
+        "fs_command": 1e6 * fs_stats.get("step_s_total", 0.0) / m,
+        "fs_post": 1e6 * fs_stats.get("post_s", 0.0) / m,
+        "fs_prepare": 1e6 * fs_stats.get("prepare_s", 0.0) / m,
+    }
+    out["transport"] = out["wall"] - out["sim_compute"] - out["sim_post"] - out["fs_answer"]
+    return out
+
+
 def run_pair(scenario="static", mass=None, height=None, payload=True, controller="dca",
              seed=0, speed="max", lockstep=True, duration=10.0, timeout_s=600.0) -> dict:
     sitl_args = ["--scenario", scenario, "--seed", str(seed), "--speed", str(speed),
@@ -266,6 +291,7 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
             "nmpc_over_inner_period": fs_stats.get("nmpc_over_inner_period"),
             "nmpc_solve_s_max": fs_stats.get("nmpc_solve_s_max"),
             "step_s_max": fs_stats.get("step_s_max"),
+            "profile_us_per_sample": profile(sim_stats, fs_stats),
             "truth_msgs": len(rec.truth), "status_msgs": len(rec.status),
             "truth_gaps": rec.truth_gaps, "status_gaps": rec.status_gaps,
             "sitl_rc": rc_s, "flightstack_rc": rc_f,
@@ -294,6 +320,13 @@ def main(argv=None) -> int:
     res.pop("_truth")
     json.dump(res, sys.stdout, indent=2)
     sys.stdout.write("\n")
+    prof = res.get("profile_us_per_sample") or {}
+    print_table([("realtime factor", f"{res['realtime_factor']:.2f}"),
+                 ("MAE_v / MAE_p", f"{res['mae_v_cm_s']:.3f} cm/s / {res['mae_p_cm']:.3f} cm"),
+                 ("late samples", f"{res['late_samples']}"),
+                 ("NMPC deadline misses", f"{res['nmpc_deadline_misses']}")]
+                + [(f"{k} (us/sample)", f"{v:.1f}") for k, v in prof.items()],
+                ("quantity", "value"))
     write_json(a.json, res)
     return 0
 

@@ -78,6 +78,11 @@ class NodeStats:
     step_s_total: float = 0.0  # controller steps
     fallback_events: int = 0  # NMPC fallback changes (taking over, handing back)
     busy_s: float = 0.0  # handling samples: decode, step, reply, status
+    # of which: from the sample's bytes to the answer sent (the lockstep path), and the
+    # work after it (status record, zenoh, the next NMPC's preparation)
+    answer_s: float = 0.0
+    post_s: float = 0.0
+    prepare_s: float = 0.0  # of post_s: the NMPC preparations
     status_published: int = 0
     connect_attempts: int = 0
     sim_losses: int = 0  # simulator links lost (and, with reconnect, waited out)
@@ -127,6 +132,7 @@ class FlightNode:
         # and kept raw (unpacking them would cost ~50 us a sample on the critical path).
         self.link = self._new_link()
         self._last_t = -1.0
+        self._t_rx = 0.0  # when the bytes of the sample being handled arrived
         self._status_seq = 0
         self._pub = None
 
@@ -211,6 +217,8 @@ class FlightNode:
         reply = self.link.encode(
             mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
         conn.sendall(reply)
+        t_sent = time.perf_counter()
+        self.stats.answer_s += t_sent - self._t_rx
         if st is None:
             st = self.controller.status()
         pop = getattr(self.controller, "pop_events", None)
@@ -242,7 +250,10 @@ class FlightNode:
             self.stats.status_published += 1
         prep = getattr(self.controller, "prepare_next", None)
         if prep is not None:  # the next sample's NMPC preparation, while the simulator steps
+            t_p = time.perf_counter()
             prep((od.time_usec + self._period_us) * 1e-6)
+            self.stats.prepare_s += time.perf_counter() - t_p
+        self.stats.post_s += time.perf_counter() - t_sent
 
     def _serve(self, conn: socket.socket) -> str:
         # Polls for the next sample only while samples come faster than SPIN_S apart
@@ -257,7 +268,7 @@ class FlightNode:
                 continue
             if not data:
                 return "lost"
-            t_busy = time.perf_counter()
+            t_busy = self._t_rx = time.perf_counter()
             for m in self.link.feed(data):
                 mid = m.get_msgId()
                 if mid == mav.mavlink.MAVLINK_MSG_ID_ODOMETRY:

@@ -71,6 +71,12 @@ class ServerStats:
     wall_s: float = 0.0
     sim_s: float = 0.0
     truth_published: int = 0
+    # where the unpaced lockstep loop's wall time goes (s): building a sample after the
+    # answer came (physics, sensors, ODOMETRY), the work after sending it (IMU, ground
+    # truth, zenoh) and waiting for the answer (its decoding included)
+    compute_s: float = 0.0
+    post_s: float = 0.0
+    wait_s: float = 0.0
     events: list = field(default_factory=list)  # the first MAX_EVENTS (bounded memory)
     events_dropped: int = 0
 
@@ -274,6 +280,8 @@ class SimServer:
         # a millisecond); paced runs block, leaving the cores to the rest.
         waiter = Waiter(conn, SPIN_S if self.lockstep and not math.isfinite(self.speed) else 0.0)
         wall0 = time.perf_counter()
+        perf = time.perf_counter
+        t_reply = None  # when the last answer was taken (lockstep)
         sim0 = self.sim.t
         paced = math.isfinite(self.speed)
         end_k = round(self.duration_s / self.sim.dt)
@@ -290,6 +298,9 @@ class SimServer:
                     t_usec, data, s = self._sample_bytes()
                     self._pending = (self.sim.k, t_usec, data, s)
                     fresh = True
+            t_send = perf()
+            if t_reply is not None:
+                self.stats.compute_s += t_send - t_reply
             try:
                 conn.sendall(data)
                 with self._lock:  # after the trigger: it overlaps with the flight stack's step
@@ -302,6 +313,9 @@ class SimServer:
                     self._publish_truth()
             self.stats.samples += 1
             answered = False
+            t_posted = perf()
+            self.stats.post_s += t_posted - t_send
+            t_reply = None
             if self.lockstep:
                 while not answered:
                     if self.stop.is_set():
@@ -316,6 +330,8 @@ class SimServer:
                     if not data_in:
                         return "flight stack disconnected"
                     answered = self._take_commands(rd.feed(data_in), t_usec)
+                t_reply = perf()
+                self.stats.wait_s += t_reply - t_posted
                 with self._lock:
                     self.sim.advance(self._u_N)
             else:
