@@ -251,7 +251,12 @@ class HilSensor(NamedTuple):
 _MAG_NED = MAG_NED_GAUSS.tolist()
 
 
-def hil_sensor(
+def hil_sensor(*args, **kwargs):
+    """``HIL_SENSOR``: the message of :func:`hil_sensor_args`."""
+    return mavlink.MAVLink_hil_sensor_message(*hil_sensor_args(*args, **kwargs))
+
+
+def hil_sensor_args(
     time_usec: int,
     accel_FLU,
     gyro_FLU,
@@ -266,6 +271,7 @@ def hil_sensor(
     With ``q_WB`` the fixed Earth field :data:`MAG_NED_GAUSS` is rotated into
     the body (MAG bits set); with ``z_W`` (height above home, m) the ISA
     pressure, pressure altitude and temperature are filled (BARO bits set).
+    Returns the message's fields in its constructor's order (``Link.encode_args``).
     """
     t = _time(time_usec)
     a = _flu_frd(_floats(accel_FLU, 3, "accel_FLU"))
@@ -280,9 +286,7 @@ def hil_sensor(
         alt = home.alt_m + _floats([z_W], 1, "z_W")[0]
         p_hpa, temp = isa_pressure_hpa(alt), isa_temperature_c(alt)
         fields |= HIL_SENSOR_BARO
-    return mavlink.MAVLink_hil_sensor_message(
-        t, *a, *w, *mag, p_hpa, 0.0, alt, temp, fields, sensor_id
-    )
+    return (t, *a, *w, *mag, p_hpa, 0.0, alt, temp, fields, sensor_id)
 
 
 def decode_hil_sensor(msg) -> HilSensor:
@@ -442,7 +446,13 @@ class HilState(NamedTuple):
     accel_B: np.ndarray  # FLU specific force, m/s^2 (1 mG)
 
 
-def hil_state_quaternion(
+def hil_state_quaternion(*args, **kwargs):
+    """``HIL_STATE_QUATERNION``: the message of :func:`hil_state_quaternion_args`."""
+    return mavlink.MAVLink_hil_state_quaternion_message(
+        *hil_state_quaternion_args(*args, **kwargs))
+
+
+def hil_state_quaternion_args(
     time_usec: int,
     p_ENU,
     q_WB,
@@ -452,7 +462,8 @@ def hil_state_quaternion(
     *,
     home: Home = PX4_HOME,
 ):
-    """``HIL_STATE_QUATERNION`` (ground truth): geodetic position, int16 cm/s and mG."""
+    """``HIL_STATE_QUATERNION`` (ground truth): geodetic position, int16 cm/s and mG.
+    Returns the message's fields in its constructor's order (``Link.encode_args``)."""
     t = _time(time_usec)
     p = _floats(p_ENU, 3, "p_ENU")
     q = _q_swap(_floats(q_WB, 4, "q_WB"))
@@ -463,10 +474,8 @@ def hil_state_quaternion(
     vcm = [_sat(x * 100.0, -_I16, _I16) for x in v]
     amg = [_sat(x * (1000.0 / G0), -_I16, _I16) for x in a]
     speed = _sat(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * 100.0, 0, _U16)
-    return mavlink.MAVLink_hil_state_quaternion_message(
-        t, q, *w, _sat(lat * 1e7, -_I32, _I32), _sat(lon * 1e7, -_I32, _I32),
-        _sat(alt * 1000.0, -_I32, _I32), *vcm, speed, speed, *amg,
-    )
+    return (t, q, *w, _sat(lat * 1e7, -_I32, _I32), _sat(lon * 1e7, -_I32, _I32),
+            _sat(alt * 1000.0, -_I32, _I32), *vcm, speed, speed, *amg)
 
 
 def decode_hil_state_quaternion(msg, *, home: Home = PX4_HOME) -> HilState:

@@ -317,6 +317,22 @@ def _enc_truth(m: TruthMsg) -> bytes:
         raise EncodeError(f"TruthMsg: {exc}") from None
 
 
+def encode_truth_state(seq: int, t: float, x17: list, u4: list, payload_state: int,
+                       payload_p3: list, mass_kg: float) -> bytes:
+    """The bytes of a TruthMsg from the simulator's state as floats: x17 = [p_W, q_WB,
+    v_W, omega_B, f_rotor] (the physics state vector), u4 = u_rotor (the simulator's
+    500 Hz path, without arrays or a message object)."""
+    if payload_state not in PAYLOAD_STATE_NAMES:
+        raise EncodeError(f"TruthMsg.payload_state must be 0, 1 or 2, got {payload_state!r}")
+    if len(x17) != 17 or len(u4) != 4 or len(payload_p3) != 3:
+        raise EncodeError("TruthMsg: expected 17 state, 4 command and 3 payload values")
+    try:
+        return _TRUTH.pack(MAGIC, TruthMsg.TYPE_ID, TruthMsg.VERSION, seq, t, *x17, *u4,
+                           *payload_p3, mass_kg, payload_state)
+    except struct.error as exc:
+        raise EncodeError(f"TruthMsg: {exc}") from None
+
+
 def _dec_truth(buf: bytes, seq: int, version: int) -> TruthMsg:
     _size("TruthMsg", len(buf), _TRUTH.size)
     a = np.frombuffer(buf, "<f8", 26, HEADER_SIZE).copy()

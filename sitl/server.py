@@ -56,6 +56,8 @@ log = logging.getLogger("sitl")
 HIL_PORT_BASE = 4560
 SIM_COMPONENT = 1  # the simulator's MAVLink component id on the HIL link
 _ODOMETRY = mav.mavlink.MAVLink_odometry_message
+_HIL_SENSOR = mav.mavlink.MAVLink_hil_sensor_message
+_HIL_STATE = mav.mavlink.MAVLink_hil_state_quaternion_message
 SPIN_S = 2e-3  # longest poll for an answer in unpaced lockstep (protocols.wait)
 MAX_EVENTS = 1000  # payload/reset events kept for the summary (a query flood stays bounded)
 
@@ -129,6 +131,7 @@ class SimServer:
         self._truth_seq = 0
         self._pub = None
         self._pending: tuple | None = None  # (k, time_usec, trigger bytes, sensor sample)
+        self._truth = None  # the sample's truth_lists, from _after_bytes for _publish_truth
 
     # -- zenoh ------------------------------------------------------------
     @staticmethod
@@ -219,9 +222,11 @@ class SimServer:
     def _publish_truth(self) -> None:
         if self._pub is None:
             return
-        m = msgs.TruthMsg.from_record(self.sim.truth(), self._truth_seq)
+        tr, self._truth = self._truth, None  # the one _after_bytes took, if it is this one
+        t, x, u, state, p_P, mass = tr if tr is not None else self.sim.truth_lists()
+        self._pub.put(msgs.encode_truth_state(self._truth_seq, t, x, u,
+                                              msgs.PAYLOAD_STATES[state], p_P, mass))
         self._truth_seq += 1
-        self._pub.put(msgs.encode(m))
         self.stats.truth_published += 1
 
     def _flush_truth(self) -> None:
@@ -241,12 +246,14 @@ class SimServer:
         """HIL_SENSOR (the IMU) and HIL_STATE_QUATERNION (ground truth) of the current
         sample. They go out after the ODOMETRY: the flight stack only keeps them, so
         building them overlaps with the flight stack's step instead of delaying it."""
-        tr = self.sim.truth()
+        tr = self._truth = self.sim.truth_lists()  # published to zenoh next (_publish_truth)
+        x = tr[1]
         link = self._link
         p, q, _, w, a = s
         return b"".join((
-            link.encode(mav.hil_sensor(t_usec, a, w, q, p[2])),
-            link.encode(mav.hil_state_quaternion(t_usec, tr.p_W, tr.q_WB, tr.v_W, tr.omega_B)),
+            link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, a, w, q, p[2])),
+            link.encode_args(_HIL_STATE, mav.hil_state_quaternion_args(
+                t_usec, x[0:3], x[3:7], x[7:10], x[10:13])),
         ))
 
     def _take_commands(self, messages, t_usec: int) -> bool:

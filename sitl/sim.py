@@ -224,9 +224,14 @@ class Simulation:
             self.step()
 
     def _attached_point_W(self) -> np.ndarray:
+        """p_W + R_WB [x, y, 0] of the impact point (plain floats: every sample)."""
         x = self.stepper.x
-        x_, y_ = self.impact_event.drop.point_B
-        return x[dyn.P_W] + quat_to_rot(x[dyn.Q_WB]) @ np.array([x_, y_, 0.0])
+        px, py = self.impact_event.drop.point_B
+        p0, p1, p2, w, qx, qy, qz = x[0:7].tolist()
+        return np.array((
+            p0 + (1 - 2 * (qy * qy + qz * qz)) * px + 2 * (qx * qy - w * qz) * py,
+            p1 + 2 * (qx * qy + w * qz) * px + (1 - 2 * (qx * qx + qz * qz)) * py,
+            p2 + 2 * (qx * qz - w * qy) * px + 2 * (qy * qz + w * qx) * py))
 
     # -- outputs ----------------------------------------------------------
     def truth(self) -> Truth:
@@ -245,6 +250,14 @@ class Simulation:
             payload_p_W=self.payload_p_W.copy(),
             mass_kg=self.mass.mass_kg,
         )
+
+    def truth_lists(self) -> tuple:
+        """:meth:`truth` as floats: (t, x17 = [p_W, q_WB, v_W, omega_B, f_rotor],
+        u_rotor (4), payload_state (name), payload_p_W (3), mass_kg)."""
+        if self.payload_state == "attached":  # it moves with the body
+            self.payload_p_W = self._attached_point_W()
+        return (self.t, self.stepper.x.tolist(), self.stepper.u.tolist(), self.payload_state,
+                self.payload_p_W.tolist(), self.mass.mass_kg)
 
     def sample(self) -> SensorSample:
         """Noisy odometry and IMU at the current time."""

@@ -247,3 +247,21 @@ def test_a_status_record_packs_to_the_messages_bytes():
     bare = dataclasses.replace(m, x_pred=None)
     assert pm.encode_status_record(m, m.controller, m.seq, with_prediction=False) == \
         pm.encode(bare)
+
+
+def test_truth_from_the_state_vector_packs_to_the_messages_bytes():
+    from sitl.airframe import load_airframe
+    from sitl.config import load_sim_params
+    from sitl.scenario import Scenario
+    from sitl.sim import Simulation
+
+    sp = load_sim_params()
+    sim = Simulation(load_airframe(), sp, Scenario.from_defaults("static", sp.scenario, seed=1))
+    for _ in range(2000):  # through the fall and the impact: all three payload states
+        sim.advance(sim.truth().u_rotor * 1.01)
+        t, x, u, state, p_P, mass = sim.truth_lists()
+        want = pm.encode(pm.TruthMsg.from_record(sim.truth(), 7))
+        assert pm.encode_truth_state(7, t, x, u, pm.PAYLOAD_STATES[state], p_P, mass) == want
+    assert sim.payload_state == "attached"
+    with pytest.raises(pm.EncodeError):
+        pm.encode_truth_state(0, t, x, u, 5, p_P, mass)
