@@ -2,7 +2,7 @@
 
 python -m bench.sitl_pair --scenario static|dynamic [--mass KG --height M | --no-payload]
     [--controller dca] [--seed N] [--speed X|max] [--no-lockstep] [--duration S]
-    --json PATH
+    [--no-record] --json PATH
 
 Both processes get free loopback ports (HIL TCP, zenoh). Truth and the
 controller's status are read from zenoh; MAE_v and MAE_p are computed on the
@@ -259,7 +259,11 @@ def profile(sim_stats: dict, fs_stats: dict) -> dict:
 
 
 def run_pair(scenario="static", mass=None, height=None, payload=True, controller="dca",
-             seed=0, speed="max", lockstep=True, duration=10.0, timeout_s=600.0) -> dict:
+             seed=0, speed="max", lockstep=True, duration=10.0, timeout_s=600.0,
+             record=True) -> dict:
+    """Run the pair; with ``record`` (default) a zenoh recorder takes truth and status
+    for the errors. Without it nothing observes the pair (the errors are None): a
+    subscriber to both streams costs the unpaced pair speed (decisions.md)."""
     sitl_args = ["--scenario", scenario, "--seed", str(seed), "--speed", str(speed),
                  "--duration", str(duration)]
     if not lockstep:
@@ -271,13 +275,16 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
     if height is not None:
         sitl_args += ["--drop-height", str(height)]
     fs_args = ["--scenario", scenario, "--controller", controller]
-    with Pair(sitl_args, fs_args) as pair:
+    with Pair(sitl_args, fs_args, record=record) as pair:
         rc_s, out_s, err_s = pair.wait_sitl(timeout_s)
         rc_f, out_f, err_f = pair.wait_flightstack(30.0)
         time.sleep(0.2)
         rec = pair.recorder
         sim_stats, fs_stats = last_json(out_s), last_json(out_f)
-        res = metrics(rec.truth, rec.status)
+        if rec is not None:
+            res = metrics(rec.truth, rec.status)
+        else:
+            res = {"mae_v_cm_s": None, "mae_p_cm": None, "samples": 0}
         res.update({
             "scenario": scenario, "controller": controller, "seed": seed, "speed": speed,
             "lockstep": lockstep,
@@ -292,13 +299,16 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
             "nmpc_solve_s_max": fs_stats.get("nmpc_solve_s_max"),
             "step_s_max": fs_stats.get("step_s_max"),
             "profile_us_per_sample": profile(sim_stats, fs_stats),
-            "truth_msgs": len(rec.truth), "status_msgs": len(rec.status),
-            "truth_gaps": rec.truth_gaps, "status_gaps": rec.status_gaps,
+            "recorded": rec is not None,
+            "truth_msgs": len(rec.truth) if rec else None,
+            "status_msgs": len(rec.status) if rec else None,
+            "truth_gaps": rec.truth_gaps if rec else None,
+            "status_gaps": rec.status_gaps if rec else None,
             "sitl_rc": rc_s, "flightstack_rc": rc_f,
         })
         if rc_s != 0:
             res["sitl_stderr"] = err_s[-2000:]
-        res["_truth"] = rec.truth
+        res["_truth"] = rec.truth if rec else []
     return res
 
 
@@ -313,16 +323,19 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", default="max")
     ap.add_argument("--no-lockstep", action="store_true")
     ap.add_argument("--duration", type=positive_float, default=10.0)
+    ap.add_argument("--no-record", action="store_true",
+                    help="no zenoh recorder: the speed of the pair alone (no errors)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     res = run_pair(a.scenario, a.mass, a.height, not a.no_payload, a.controller, a.seed,
-                   a.speed, not a.no_lockstep, a.duration)
+                   a.speed, not a.no_lockstep, a.duration, record=not a.no_record)
     res.pop("_truth")
     json.dump(res, sys.stdout, indent=2)
     sys.stdout.write("\n")
     prof = res.get("profile_us_per_sample") or {}
     print_table([("realtime factor", f"{res['realtime_factor']:.2f}"),
-                 ("MAE_v / MAE_p", f"{res['mae_v_cm_s']:.3f} cm/s / {res['mae_p_cm']:.3f} cm"),
+                 ("MAE_v / MAE_p", "not recorded" if res["mae_v_cm_s"] is None
+                  else f"{res['mae_v_cm_s']:.3f} cm/s / {res['mae_p_cm']:.3f} cm"),
                  ("late samples", f"{res['late_samples']}"),
                  ("NMPC deadline misses", f"{res['nmpc_deadline_misses']}")]
                 + [(f"{k} (us/sample)", f"{v:.1f}") for k, v in prof.items()],
