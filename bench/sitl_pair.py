@@ -254,7 +254,11 @@ def profile(sim_stats: dict, fs_stats: dict) -> dict:
         "fs_post": 1e6 * fs_stats.get("post_s", 0.0) / m,
         "fs_prepare": 1e6 * fs_stats.get("prepare_s", 0.0) / m,
     }
-    out["transport"] = out["wall"] - out["sim_compute"] - out["sim_post"] - out["fs_answer"]
+    if sim_stats.get("wait_s", 0.0) > 0.0:  # lockstep: the answer path is the whole story
+        out["transport"] = out["wall"] - out["sim_compute"] - out["sim_post"] - out["fs_answer"]
+    else:  # free running: the simulator steps on the clock; no build/wait split
+        for k in ("sim_compute", "sim_wait"):
+            out.pop(k)
     return out
 
 
