@@ -235,10 +235,11 @@ def metrics(truth: list[msgs.TruthMsg], status: list[msgs.ControlStatusMsg]) -> 
 
 def profile(sim_stats: dict, fs_stats: dict) -> dict:
     """Where the wall time of a sample goes (us per sample, means), from both processes'
-    own accounting. In lockstep the answer path is: the simulator builds the sample
-    (``sim_compute``), the flight stack answers it (``fs_answer``), and the rest of the
-    wall time is the transport both ways (``transport``); ``sim_post`` and ``fs_post``
-    (``fs_prepare`` included) run while the other process works."""
+    own accounting. In lockstep a sample's wall time is the simulator building it
+    (``sim_compute``), the flight stack answering it (``fs_answer``) and the rest
+    (``transport_idle``: the transport both ways, and any wait for a simulator still
+    busy with its post-send work); ``sim_post`` and ``fs_post`` (``fs_prepare``
+    included) run while the other process works."""
     n = sim_stats.get("samples") or 0
     m = fs_stats.get("samples") or 0
     if not n or not m:
@@ -255,7 +256,9 @@ def profile(sim_stats: dict, fs_stats: dict) -> dict:
         "fs_prepare": 1e6 * fs_stats.get("prepare_s", 0.0) / m,
     }
     if sim_stats.get("wait_s", 0.0) > 0.0:  # lockstep: the answer path is the whole story
-        out["transport"] = out["wall"] - out["sim_compute"] - out["sim_post"] - out["fs_answer"]
+        # the rest of the simulator's post + wait: transport, and the flight stack
+        # waiting for a late simulator (its post work longer than the answer)
+        out["transport_idle"] = out["wall"] - out["sim_compute"] - out["fs_answer"]
     else:  # free running: the simulator steps on the clock; no build/wait split
         for k in ("sim_compute", "sim_wait"):
             out.pop(k)
