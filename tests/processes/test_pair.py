@@ -30,6 +30,17 @@ def test_static_impact_over_processes_matches_the_in_process_loop():
     assert pair["truth_gaps"] == 0 and pair["status_gaps"] == 0
     assert abs(pair["mae_v_cm_s"] - ref["mae_v_cm_s"]) <= 0.02 * ref["mae_v_cm_s"], (pair, ref)
     assert pair["mae_v_cm_s"] <= 16.6
+    # the processes' own time accounting adds up: the simulator's loop is build + post +
+    # wait; the flight stack's answer fits inside the simulator's post + wait; the
+    # preparation is part of the post-answer work, the command part of the answer
+    prof = pair["profile_us_per_sample"]
+    parts = prof["sim_compute"] + prof["sim_post"] + prof["sim_wait"]
+    assert all(prof[k] > 0 for k in ("sim_compute", "sim_post", "sim_wait", "fs_answer",
+                                      "fs_command", "fs_post", "fs_prepare"))
+    assert parts <= prof["wall"] <= parts * 1.05, prof
+    assert prof["fs_answer"] <= prof["sim_post"] + prof["sim_wait"], prof
+    assert prof["fs_prepare"] < prof["fs_post"] and prof["fs_command"] < prof["fs_answer"]
+    assert prof["transport_idle"] >= 0.0
 
 
 def test_lockstep_runs_are_deterministic():
