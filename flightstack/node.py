@@ -219,8 +219,9 @@ class FlightNode:
         conn.sendall(reply)
         t_sent = time.perf_counter()
         self.stats.answer_s += t_sent - self._t_rx
-        if st is None:
-            st = self.controller.status()
+        if st is None:  # the NMPC cascades: a view, the record's bytes packed from floats
+            view = getattr(self.controller, "status_view", None)
+            st = view() if view is not None else self.controller.status()
         pop = getattr(self.controller, "pop_events", None)
         if pop is not None:
             for severity, text in pop():  # the NMPC fallback taking over or handing back
@@ -244,7 +245,10 @@ class FlightNode:
                 self.stats.nmpc_over_inner_period += 1
         if self._pub is not None:
             # The prediction (21 x 13) only with the sample that computed it.
-            self._pub.put(msgs.encode_status_record(st, self.controller.name, self._status_seq,
+            enc = getattr(st, "encode", None)  # a StatusView packs itself
+            self._pub.put(enc(self.controller.name, self._status_seq, st.nmpc_ran)
+                          if enc is not None else
+                          msgs.encode_status_record(st, self.controller.name, self._status_seq,
                                                     with_prediction=st.nmpc_ran))
             self._status_seq += 1
             self.stats.status_published += 1

@@ -370,14 +370,24 @@ def encode_status_record(record: Any, controller: str, seq: int = 0,
     return _pack_cs(record, controller, seq, record.x_pred if with_prediction else None)
 
 
-def _pack_cs(m: Any, controller: str, seq: int, x) -> bytes:
-    s = m.saturated
-    try:
-        if len(s) != 4:
-            raise TypeError
-        mask = (1 if s[0] else 0) | (2 if s[1] else 0) | (4 if s[2] else 0) | (8 if s[3] else 0)
-    except TypeError:
-        raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {s!r}") from None
+def encode_status_values(seq: int, controller: str, t: float, floats: list,
+                         saturated_mask: int, nmpc_ran: bool, nmpc_status: int,
+                         x_pred=None) -> bytes:
+    """ControlStatusMsg bytes from its 38 float values after ``t``, in the wire order:
+    u_rotor_N (4), p_ref_W (3), v_ref_W (3), T_d_N, omega_d_B (3), T_a_N, tau_a_B (3),
+    k_t, gamma (8), e_v_W (3), e_omega_B (3), wrench_unallocated (4), nmpc_solve_s;
+    the saturated flags as a bit mask (rotor i: bit i). The flight stack's 500 Hz
+    path packs its floats with it, without the record or the message."""
+    if len(floats) != _CS_FLOATS - 1:
+        raise EncodeError(f"ControlStatusMsg: expected {_CS_FLOATS - 1} values, "
+                          f"got {len(floats)}")
+    if not 0 <= saturated_mask < 16:
+        raise EncodeError(f"ControlStatusMsg.saturated: bad mask {saturated_mask!r}")
+    return _pack_cs_values(seq, controller, t, floats, saturated_mask, nmpc_ran, nmpc_status,
+                           x_pred)
+
+
+def _pack_cs_values(seq, controller, t, floats, mask, nmpc_ran, nmpc_status, x) -> bytes:
     if x is None:
         rows, xp = 0, b""
     else:
@@ -388,6 +398,22 @@ def _pack_cs(m: Any, controller: str, seq: int, x) -> bytes:
                               f"1..{MAX_X_PRED_ROWS} rows, got {x.shape}")
         rows, xp = x.shape[0], x.tobytes()  # C order, native little-endian float64
     name = _s(controller, 255, "ControlStatusMsg.controller")
+    try:
+        fixed = _CS.pack(MAGIC, ControlStatusMsg.TYPE_ID, ControlStatusMsg.VERSION, seq, t,
+                         *floats, mask, 1 if nmpc_ran else 0, nmpc_status, rows, len(name))
+    except struct.error as exc:
+        raise EncodeError(f"ControlStatusMsg: {exc}") from None
+    return b"".join((fixed, xp, name))
+
+
+def _pack_cs(m: Any, controller: str, seq: int, x) -> bytes:
+    s = m.saturated
+    try:
+        if len(s) != 4:
+            raise TypeError
+        mask = (1 if s[0] else 0) | (2 if s[1] else 0) | (4 if s[2] else 0) | (8 if s[3] else 0)
+    except TypeError:
+        raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {s!r}") from None
     u, pr, vr, wd, ta = m.u_rotor_N, m.p_ref_W, m.v_ref_W, m.omega_d_B, m.tau_a_B
     g, ev, ew, wu = m.gamma, m.e_v_W, m.e_omega_B, m.wrench_unallocated
     try:  # fast path: arrays of the right shapes
@@ -397,17 +423,10 @@ def _pack_cs(m: Any, controller: str, seq: int, x) -> bytes:
         ok = False
     if not ok:
         u, pr, vr, wd, ta, g, ev, ew, wu = _arrays(m, _CS_ARRAYS, _CS_SHAPES)
-    try:
-        fixed = _CS.pack(
-            MAGIC, ControlStatusMsg.TYPE_ID, ControlStatusMsg.VERSION, seq, m.t, *u.tolist(),
-            *pr.tolist(), *vr.tolist(),
-            m.T_d_N, *wd.tolist(), m.T_a_N, *ta.tolist(), m.k_t, *g.tolist(), *ev.tolist(),
-            *ew.tolist(), *wu.tolist(), m.nmpc_solve_s, mask, 1 if m.nmpc_ran else 0,
-            m.nmpc_status, rows, len(name),
-        )
-    except struct.error as exc:
-        raise EncodeError(f"ControlStatusMsg: {exc}") from None
-    return b"".join((fixed, xp, name))
+    floats = [*u.tolist(), *pr.tolist(), *vr.tolist(), m.T_d_N, *wd.tolist(), m.T_a_N,
+              *ta.tolist(), m.k_t, *g.tolist(), *ev.tolist(), *ew.tolist(), *wu.tolist(),
+              m.nmpc_solve_s]
+    return _pack_cs_values(seq, controller, m.t, floats, mask, m.nmpc_ran, m.nmpc_status, x)
 
 
 def _dec_cs(buf: bytes, seq: int, version: int) -> ControlStatusMsg:

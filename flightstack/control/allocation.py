@@ -61,7 +61,7 @@ STATUS_INACCURATE = 1  # OSQP "solved inaccurate": used, clipped into the box
 STATUS_SOLVER_FAILED = 2  # OSQP failed or returned NaN: clipped least squares
 STATUS_BAD_INPUT = 3  # non-finite request: hover-filled, clipped least squares
 
-_SAT_TOL_N = 1e-5  # a rotor within this of a bound is reported saturated, N
+SAT_TOL_N = 1e-5  # a rotor within this of a bound is reported saturated, N
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,8 +174,8 @@ class Allocator:
             return np.clip(self._G_pinv @ w, self.f_min, self.f_max), STATUS_SOLVER_FAILED
         # polish: the active set OSQP's (u, y) indicates, solved exactly
         ul, yl = u.tolist(), y.tolist()
-        lo = [ul[i] <= self.f_min + _SAT_TOL_N or yl[i] < -1e-9 for i in range(4)]
-        hi = [not lo[i] and (ul[i] >= self.f_max - _SAT_TOL_N or yl[i] > 1e-9) for i in range(4)]
+        lo = [ul[i] <= self.f_min + SAT_TOL_N or yl[i] < -1e-9 for i in range(4)]
+        hi = [not lo[i] and (ul[i] >= self.f_max - SAT_TOL_N or yl[i] > 1e-9) for i in range(4)]
         u_pol = self._kkt(lo, hi, (self._K_b @ w).tolist())
         if u_pol is not None:
             return u_pol, STATUS_OK
@@ -210,7 +210,7 @@ class Allocator:
 
     def _output(self, u: np.ndarray, w: np.ndarray, status: int) -> AllocationOutput:
         achieved = self.G @ u
-        saturated = (u <= self.f_min + _SAT_TOL_N) | (u >= self.f_max - _SAT_TOL_N)
+        saturated = (u <= self.f_min + SAT_TOL_N) | (u >= self.f_max - SAT_TOL_N)
         return AllocationOutput(
             u=u,
             wrench_achieved=achieved,
@@ -223,7 +223,7 @@ class Allocator:
         """_output for float lists (the usual sample: the unconstrained optimum)."""
         u0, u1, u2, u3 = ul
         ach = [g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 for g0, g1, g2, g3 in self._G_list]
-        lo, hi = self.f_min + _SAT_TOL_N, self.f_max - _SAT_TOL_N
+        lo, hi = self.f_min + SAT_TOL_N, self.f_max - SAT_TOL_N
         return AllocationOutput(
             u=np.array(ul),
             wrench_achieved=np.array(ach),

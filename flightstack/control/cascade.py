@@ -23,9 +23,10 @@ import numpy as np
 
 from flightstack.params import FlightParams
 from flightstack.trajectory import window
+from protocols import messages as msgs
 from protocols.rotation import quat_to_rot
 
-from .allocation import AllocationOutput, Allocator
+from .allocation import SAT_TOL_N, AllocationOutput, Allocator
 from .base import ControlStatus
 from .nmpc import Nmpc
 from .rate_mrac import RateMrac
@@ -292,3 +293,47 @@ class DcaCascade(NmpcOuterLoop):
         meas, solved, ran, T_a, tau, k_t, gamma, e_v, e_w = self._status_args
         return self._status(meas, self.alloc.output(solved), ran, T_a, np.array(tau), k_t,
                             np.array(gamma), np.array(e_v), np.array(e_w))
+
+    def status_view(self) -> StatusView:
+        """The last command's status for the flight stack's 500 Hz path: the fields the
+        node reads and :meth:`StatusView.encode`, the bytes of that sample's status
+        record packed from floats (equal to encoding :meth:`status`, tested)."""
+        meas, solved, ran, T_a, tau, k_t, gamma, e_v, e_w = self._status_args
+        p_ref, v_ref = self.trajectory.state(meas.t)[:2]
+        return StatusView(self, meas.t, np.asarray(p_ref, dtype=float),
+                          np.asarray(v_ref, dtype=float), ran, solved, T_a, tau, k_t, gamma,
+                          e_v, e_w)
+
+
+class StatusView:
+    """What the node needs of a sample's status without building the record: the
+    reference (telemetry), the NMPC's flags (statistics), and the zenoh bytes."""
+
+    __slots__ = ("_c", "t", "p_ref_W", "v_ref_W", "nmpc_ran", "nmpc_solve_s", "_rest")
+
+    def __init__(self, c, t, p_ref_W, v_ref_W, ran, solved, T_a, tau, k_t, gamma, e_v, e_w):
+        self._c, self.t, self.p_ref_W, self.v_ref_W = c, t, p_ref_W, v_ref_W
+        self.nmpc_ran, self.nmpc_solve_s = ran, c._nmpc_solve_s
+        self._rest = (solved, T_a, tau, k_t, gamma, e_v, e_w, c._T_d, c._omega_d,
+                      c._nmpc_status, c._x_pred)
+
+    def encode(self, controller: str, seq: int, with_prediction: bool) -> bytes:
+        solved, T_a, tau, k_t, gamma, e_v, e_w, T_d, omega_d, nmpc_status, x_pred = self._rest
+        u, w, _ = solved
+        if type(u) is not list:  # a saturated or failed allocation: the record's path
+            return msgs.encode_status_record(self._c.status(), controller, seq,
+                                             with_prediction)
+        al = self._c.alloc
+        u0, u1, u2, u3 = u
+        ach = [g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 for g0, g1, g2, g3 in al._G_list]
+        lo, hi = al.f_min + SAT_TOL_N, al.f_max - SAT_TOL_N
+        mask = 0
+        for i, x in enumerate(u):
+            if x <= lo or x >= hi:
+                mask |= 1 << i
+        floats = [*u, *self.p_ref_W.tolist(), *self.v_ref_W.tolist(), float(T_d),
+                  *np.asarray(omega_d, dtype=float).tolist(), float(T_a), *tau, float(k_t),
+                  *gamma, *e_v, *e_w, *[a - b for a, b in zip(w, ach, strict=True)],
+                  self.nmpc_solve_s]
+        return msgs.encode_status_values(seq, controller, self.t, floats, mask, self.nmpc_ran,
+                                         nmpc_status, x_pred if with_prediction else None)
