@@ -9,8 +9,8 @@ change to the model makes a new library. Without gcc, or if anything fails,
 it returns None and the caller keeps the casadi function: same arithmetic
 order, the results agree to rounding.
 
-The flight stack's NMPC has its own generator (flightstack.control.nmpc)
-because it patches the generated solver code; both use :func:`cache_dir`.
+The flight stack's NMPC generates its own C (flightstack.control.nmpc and
+nmpc_hpipm) and compiles it with :func:`build` into :func:`cache_dir`.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
@@ -44,29 +45,55 @@ def _key(fn: ca.Function) -> str:
     return h.hexdigest()[:20]
 
 
+def generate(gen, tmp: Path, *args) -> None:
+    """``gen.generate(*args)`` (a Function or a CodeGenerator) inside ``tmp``: casadi
+    writes its C file into the working directory."""
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp)
+        gen.generate(*args)
+    finally:
+        os.chdir(cwd)
+
+
+def build(write_c: Callable[[Path], Path], so_path: Path, cflags: tuple[str, ...],
+          libs: tuple[str, ...] = (), casadi_libs: bool = False) -> None:
+    """Compile the C file ``write_c(tmp)`` writes into a scratch directory next to
+    ``so_path`` into the shared library ``so_path`` (renamed into place: a concurrent
+    process sees all of it or nothing). ``casadi_libs``: against the solver headers
+    and libraries that ship in the casadi wheel. RuntimeError without gcc or if gcc
+    fails."""
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise RuntimeError("gcc not found")
+    extra: list[str] = []
+    if casadi_libs:
+        casadi_dir = Path(ca.__file__).parent
+        inc = casadi_dir / "include"
+        extra = [f"-I{inc}", f"-I{inc / 'osqp'}", f"-L{casadi_dir}",
+                 f"-Wl,-rpath,{casadi_dir}"]
+    so_path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=so_path.parent) as tmp:
+        c_file = write_c(Path(tmp))
+        out = Path(tmp) / "out.so"
+        r = subprocess.run([gcc, *cflags, str(c_file), "-o", str(out), *extra, *libs, "-lm"],
+                           capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            raise RuntimeError(f"gcc failed: {r.stderr[-2000:]}")
+        os.replace(out, so_path)
+
+
 def compiled(fn: ca.Function, kind: str = "physics") -> ca.Function | None:
     """``fn`` as generated C, compiled once per user; None when that is not possible."""
     name = fn.name()
     try:
         so = cache_dir(kind) / f"{name}_{_key(fn)}.so"
         if not so.exists():
-            gcc = shutil.which("gcc")
-            if gcc is None:
-                raise RuntimeError("gcc not found")
-            so.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=so.parent) as tmp:
-                cwd = os.getcwd()
-                try:  # casadi writes into the working directory
-                    os.chdir(tmp)
-                    fn.generate(f"{name}.c", {"with_header": False})
-                finally:
-                    os.chdir(cwd)
-                out = Path(tmp) / f"{name}.so"
-                r = subprocess.run([gcc, *CFLAGS, str(Path(tmp) / f"{name}.c"), "-o", str(out),
-                                    "-lm"], capture_output=True, text=True, timeout=300)
-                if r.returncode != 0:
-                    raise RuntimeError(f"gcc failed: {r.stderr[-1000:]}")
-                os.replace(out, so)  # atomic: a concurrent process sees all or nothing
+            def write_c(tmp: Path) -> Path:
+                generate(fn, tmp, f"{name}.c", {"with_header": False})
+                return tmp / f"{name}.c"
+
+            build(write_c, so, CFLAGS)
         return ca.external(name, str(so))
     except Exception as exc:  # no compiler, read-only cache, casadi change, ...
         log.info("%s: not compiled (%s); casadi evaluates it", name, exc)

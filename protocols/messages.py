@@ -587,7 +587,7 @@ def encode_batch(items: list[bytes], first_seq: int = 0) -> bytes:
 def decode_all(data, expected: type | None = None) -> list[Message]:
     """The messages of a payload: one message, or every message of a batch
     (:func:`encode_batch`). :class:`DecodeError` if any part is invalid."""
-    buf = _as_bytes(data) if not isinstance(data, bytes) else data
+    buf = _as_bytes(data)
     if len(buf) < HEADER_SIZE or buf[2] != BATCH_TYPE_ID or buf[:2] != MAGIC:
         return [decode(buf, expected)]
     if buf[3] != BATCH_VERSION:

@@ -131,7 +131,6 @@ class SimServer:
         self._truth_seq = 0
         self._pub = None
         self._pending: tuple | None = None  # (k, time_usec, trigger bytes, sensor sample)
-        self._truth = None  # the sample's truth_lists, from _after_bytes for _publish_truth
 
     # -- zenoh ------------------------------------------------------------
     @staticmethod
@@ -219,11 +218,11 @@ class SimServer:
             reply = msgs.ResetReply(False, str(exc), math.nan)
         return reply
 
-    def _publish_truth(self) -> None:
+    def _publish_truth(self, tr: tuple) -> None:
+        """Queue the sample's truth (Simulation.truth_lists) for zenoh."""
         if self._pub is None:
             return
-        tr, self._truth = self._truth, None  # the one _after_bytes took, if it is this one
-        t, x, u, state, p_P, mass = tr if tr is not None else self.sim.truth_lists()
+        t, x, u, state, p_P, mass = tr
         self._pub.put(msgs.encode_truth_state(self._truth_seq, t, x, u,
                                               msgs.PAYLOAD_STATES[state], p_P, mass))
         self._truth_seq += 1
@@ -242,11 +241,12 @@ class SimServer:
         s = self.sim.sample_lists()  # (p_W, q_WB, v_W, omega_B, accel_B), float lists
         return t_usec, self._link.encode_args(_ODOMETRY, mav.odometry_args(t_usec, *s[:4])), s
 
-    def _after_bytes(self, t_usec: int, s) -> bytes:
+    def _after_bytes(self, t_usec: int, s) -> tuple[bytes, tuple]:
         """HIL_SENSOR (the IMU) and HIL_STATE_QUATERNION (ground truth) of the current
-        sample. They go out after the ODOMETRY: the flight stack only keeps them, so
-        building them overlaps with the flight stack's step instead of delaying it."""
-        tr = self._truth = self.sim.truth_lists()  # published to zenoh next (_publish_truth)
+        sample, and the truth they came from (for :meth:`_publish_truth`). They go out
+        after the ODOMETRY: the flight stack only keeps them, so building them overlaps
+        with the flight stack's step instead of delaying it."""
+        tr = self.sim.truth_lists()
         x = tr[1]
         link = self._link
         p, q, _, w, a = s
@@ -254,7 +254,7 @@ class SimServer:
             link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, a, w, q, p[2])),
             link.encode_args(_HIL_STATE, mav.hil_state_quaternion_args(
                 t_usec, x[0:3], x[3:7], x[7:10], x[10:13])),
-        ))
+        )), tr
 
     def _take_commands(self, messages, t_usec: int) -> bool:
         """Apply actuator messages; True when one answers sample t_usec."""
@@ -311,13 +311,13 @@ class SimServer:
             try:
                 conn.sendall(data)
                 with self._lock:  # after the trigger: it overlaps with the flight stack's step
-                    after = self._after_bytes(t_usec, s)
+                    after, truth = self._after_bytes(t_usec, s)
                 conn.sendall(after)
             except OSError:
                 return "flight stack disconnected"
             if fresh:
                 with self._lock:
-                    self._publish_truth()
+                    self._publish_truth(truth)
             self.stats.samples += 1
             answered = False
             t_posted = perf()

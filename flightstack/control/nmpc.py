@@ -39,22 +39,17 @@ compiled HPIPM variant is the fastest robust one: about 0.4 ms median and
 0.6 ms p99 per step, Python included (uncompiled HPIPM 0.7 / 1.2 ms; OSQP,
 PIQP, ProxQP 1.1-1.7 ms; qrqp 3.5-4.5 ms median).
 
-Construction may compile (file I/O in the cache directory, about 6 s once per
-problem); :meth:`Nmpc.step` does no I/O and reads no clock; its state is the instance's
+Construction may compile (file I/O in the cache directory, a few seconds once
+per problem); :meth:`Nmpc.step` does no I/O and reads no clock; its state is the instance's
 warm start (the compiled HPIPM library reports its status and iteration count
 through two C globals, read right after each call).
 """
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import logging
 import math
-import os
-import shutil
-import subprocess
-import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -62,6 +57,7 @@ import casadi as ca
 import numpy as np
 
 from flightstack.params import NmpcParams, VehicleParams
+from protocols import codegen
 
 from . import nmpc_hpipm
 from .nmpc_hpipm import DirectRti
@@ -294,8 +290,7 @@ def _build_rti(p: NmpcParams, veh: VehicleParams, solver: str) -> ca.Function:
 
 def cache_dir() -> Path:
     """Per-user cache of compiled NMPC libraries ($XDG_CACHE_HOME/dca-sitl/nmpc)."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "dca-sitl" / "nmpc"
+    return codegen.cache_dir("nmpc")
 
 
 def _problem_key(p: NmpcParams, veh: VehicleParams) -> str:
@@ -312,62 +307,15 @@ def _problem_key(p: NmpcParams, veh: VehicleParams) -> str:
     return h.hexdigest()[:20]
 
 
-def _patch_hpipm_source(src: str) -> str:
-    """Two fixes to casadi 3.8's generated HPIPM call (verified, else ValueError).
-
-    1. The generated code fills the options struct field by field but leaves
-       some fields (dual_gap_max, t0_init, ...) uninitialised; the IPM then
-       never meets its exit test. Set the mode's defaults first, as the plugin does.
-    2. A non-converged QP makes the generated function return -1 without any
-       status. Keep going and expose status and iteration count as globals;
-       the validity of the QP solution is checked by its KKT residual anyway.
-    """
-    anchor = "  p.hpipm_options.mu0 ="
-    fail = ("casadi_hpipm_solve(&d, arg, res, iw, w);\n"
-            "  if (d.return_status!=0) {\n    return -1;\n  }")
-    include = "#include <hpipm_d_ocp_qp_utils.h>\n"
-    if src.count(anchor) != 1 or src.count(fail) != 1 or src.count(include) != 1:
-        raise ValueError("unexpected HPIPM code from casadi; not patching")
-    mode = int(src.split("p.hpipm_options.mode = ", 1)[1].split(";", 1)[0])
-    src = src.replace(
-        anchor,
-        f"  d_ocp_qp_ipm_arg_set_default((enum hpipm_mode) {mode}, &p.hpipm_options);\n" + anchor,
-    )
-    src = src.replace(
-        fail,
-        "casadi_hpipm_solve(&d, arg, res, iw, w);\n"
-        "  nmpc_qp_status = d.return_status;\n  nmpc_qp_iter = d.iter_count;",
-    )
-    return src.replace(include, include + "int nmpc_qp_status = -1, nmpc_qp_iter = -1;\n")
-
-
 def _compile(rti: ca.Function, solver: str, so_path: Path) -> None:
-    """Generate C for ``rti`` and compile it to ``so_path`` (atomic rename)."""
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        raise RuntimeError("gcc not found")
-    casadi_dir = Path(ca.__file__).parent
-    inc = casadi_dir / "include"
-    libs = {"hpipm": ["-lhpipm", "-lblasfeo"], "osqp": ["-losqp"], "qrqp": []}[solver]
-    so_path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=so_path.parent) as tmp:
-        c_file = Path(tmp) / "nmpc_rti.c"
-        cwd = os.getcwd()
-        try:  # casadi writes the generated file into the working directory
-            os.chdir(tmp)
-            rti.generate("nmpc_rti.c", {"with_header": False})
-        finally:
-            os.chdir(cwd)
-        if solver == "hpipm":
-            c_file.write_text(_patch_hpipm_source(c_file.read_text()))
-        out = Path(tmp) / "nmpc_rti.so"
-        cmd = [gcc, *_CFLAGS, str(c_file), "-o", str(out),
-               f"-I{inc}", f"-I{inc / 'osqp'}", f"-L{casadi_dir}", f"-Wl,-rpath,{casadi_dir}",
-               *libs, "-lm"]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        if r.returncode != 0:
-            raise RuntimeError(f"gcc failed: {r.stderr[-2000:]}")
-        os.replace(out, so_path)
+    """Generate C for ``rti`` and compile it to ``so_path``. For the solvers other than
+    HPIPM, whose compiled step is nmpc_hpipm's."""
+    def write_c(tmp: Path) -> Path:
+        codegen.generate(rti, tmp, "nmpc_rti.c", {"with_header": False})
+        return tmp / "nmpc_rti.c"
+
+    libs = {"osqp": ("-losqp",), "qrqp": ()}[solver]
+    codegen.build(write_c, so_path, _CFLAGS, libs, casadi_libs=True)
 
 
 # --------------------------------------------------------------------------- block
@@ -416,7 +364,7 @@ class Nmpc:
         self.compiled = False
         self.so_path: Path | None = None
         self.gn_iterations = 0  # Gauss-Newton iterations of the last step (diagnostics)
-        self._qp_status = self._qp_iter = None
+        self._qp_iter = None  # the compiled library's iteration count (a C global)
         fn = None
         if params.codegen and self.qp_solver in CODEGEN_SOLVERS:
             fn = self._load_compiled(params, vehicle)
@@ -439,7 +387,7 @@ class Nmpc:
         if isinstance(fn, Path):  # the direct HPIPM library (nmpc_hpipm)
             direct = self._direct = DirectRti(fn, *bufs)
             self._call, self._ret = direct, direct.ret
-            self._qp_status, self._qp_iter, self._lib = direct.status, direct.iterations, direct
+            self._qp_iter = direct.iterations
         else:
             self._buf, self._call = fn.buffer()
             for i, a in enumerate(bufs[:5]):
@@ -460,11 +408,6 @@ class Nmpc:
                 log.info("nmpc: compiling the RTI step (%s) to %s", self.qp_solver, so)
                 _compile(_build_rti(p, veh, self.qp_solver), self.qp_solver, so)
             fn = ca.external("nmpc_rti", str(so))
-            if self.qp_solver == "hpipm":
-                lib = ctypes.CDLL(str(so))
-                self._qp_status = ctypes.c_int.in_dll(lib, "nmpc_qp_status")
-                self._qp_iter = ctypes.c_int.in_dll(lib, "nmpc_qp_iter")
-                self._lib = lib
         except Exception as exc:  # no compiler, no cache dir, casadi change, ...
             log.warning("nmpc: code generation unavailable (%s); running uncompiled", exc)
             return None

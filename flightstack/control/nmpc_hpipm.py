@@ -23,19 +23,22 @@ gradient at the linearisation point, with the QP's multipliers, is -H dw, so
 kkt = max(|H dw|_inf, |b|_inf); qp_res is the largest of HPIPM's stationarity
 and equality residuals and the bound violation of dw, relative to
 max(1, |g|_inf, |b|_inf), as there.
+
+The step is split as RTI steps are: ``nmpc_rti_prepare`` builds the whole QP but
+stage 0's dynamics (the only part that needs the measured x_0) and puts it into
+HPIPM; ``nmpc_rti_feedback`` adds stage 0 at x_0, solves and updates;
+``nmpc_rti_solve`` is the two. ``Nmpc.prepare`` runs the first between samples.
 """
 
 from __future__ import annotations
 
 import ctypes
-import os
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from protocols import codegen
 
 from .types import NU, NX
 
@@ -276,12 +279,7 @@ def generate_source(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opt
     cg = ca.CodeGenerator("nmpc_stages.c", {"with_header": False})
     cg.add(dyn)
     cg.add(cost)
-    cwd = os.getcwd()
-    try:  # casadi writes into the working directory
-        os.chdir(tmp)
-        cg.generate()
-    finally:
-        os.chdir(cwd)
+    codegen.generate(cg, tmp)
     work = max(dyn.sz_w(), cost.sz_w(), 1)
     iwork = max(dyn.sz_iw(), cost.sz_iw(), 1)
     R_diag = np.concatenate([[p.R_T], p.R_omega])
@@ -303,22 +301,10 @@ def generate_source(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opt
 
 def compile_so(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opts: dict,
                cflags: tuple[str, ...], so_path: Path) -> None:
-    """Generate and compile the library to so_path (atomic rename)."""
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        raise RuntimeError("gcc not found")
-    casadi_dir = Path(ca.__file__).parent
-    so_path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=so_path.parent) as tmp:
-        c_file = generate_source(p, veh, rk4_step, state_residual, hess_reg, hpipm_opts,
-                                 Path(tmp))
-        out = Path(tmp) / "nmpc.so"
-        cmd = [gcc, *cflags, str(c_file), "-o", str(out), f"-I{casadi_dir / 'include'}",
-               f"-L{casadi_dir}", f"-Wl,-rpath,{casadi_dir}", "-lhpipm", "-lblasfeo", "-lm"]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-        if r.returncode != 0:
-            raise RuntimeError(f"gcc failed: {r.stderr[-2000:]}")
-        os.replace(out, so_path)
+    """Generate and compile the library to so_path (protocols.codegen.build)."""
+    codegen.build(lambda tmp: generate_source(p, veh, rk4_step, state_residual, hess_reg,
+                                              hpipm_opts, tmp),
+                  so_path, cflags, ("-lhpipm", "-lblasfeo"), casadi_libs=True)
 
 
 class DirectRti:

@@ -131,16 +131,23 @@ def _truth(seq):
                        pm.PAYLOAD_NONE, np.full(3, np.nan), 1.8, seq=seq)
 
 
-def test_1000_truth_messages_arrive_in_order(pair):
-    a, b = pair
-    k = zl.key(1, zl.TRUTH)
-    got, stats, done = [], zl.RxStats(), threading.Event()
+def _collector(n):
+    """(seqs received, an Event set at the n-th message, the callback)."""
+    got, done = [], threading.Event()
 
     def on_msg(m):
         got.append(m.seq)
-        if len(got) == 1000:
+        if len(got) == n:
             done.set()
 
+    return got, done, on_msg
+
+
+def test_1000_truth_messages_arrive_in_order(pair):
+    a, b = pair
+    k = zl.key(1, zl.TRUTH)
+    stats = zl.RxStats()
+    got, done, on_msg = _collector(1000)
     sub = zl.declare_typed_subscriber(b, k, pm.TruthMsg, on_msg, stats)
     pub = zl.declare_publisher(a, k, block=True)
     try:
@@ -226,13 +233,8 @@ def test_batch_publisher_flushes_on_count_age_and_demand():
 def test_batched_stream_arrives_whole_and_in_order(pair):
     a, b = pair
     k = zl.key(3, zl.TRUTH)
-    got, stats, done = [], zl.RxStats(), threading.Event()
-
-    def on_msg(m):
-        got.append(m.seq)
-        if len(got) == 1003:
-            done.set()
-
+    stats = zl.RxStats()
+    got, done, on_msg = _collector(1003)
     sub = zl.declare_typed_subscriber(b, k, pm.TruthMsg, on_msg, stats)
     pub = zl.declare_publisher(a, k, block=True)
     bp = zl.BatchPublisher(pub, max_count=10)
