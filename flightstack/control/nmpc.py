@@ -400,37 +400,28 @@ class Nmpc:
     # ------------------------------------------------------------------ set-up
 
     def _load_compiled(self, p: NmpcParams, veh: VehicleParams) -> ca.Function | Path | None:
-        if self.qp_solver == "hpipm":
-            return self._load_direct(p, veh)
+        # HPIPM: C calling HPIPM directly (nmpc_hpipm), loaded through ctypes by
+        # DirectRti; the other solvers: the casadi Function generated as C.
+        direct = self.qp_solver == "hpipm"
         try:
-            so = cache_dir() / f"nmpc_{self.qp_solver}_{_problem_key(p, veh)}.so"
+            kind = "hpipm_direct" if direct else self.qp_solver
+            so = cache_dir() / f"nmpc_{kind}_{_problem_key(p, veh)}.so"
             if not so.exists():
-                log.info("nmpc: compiling the RTI step (%s) to %s", self.qp_solver, so)
-                _compile(_build_rti(p, veh, self.qp_solver), self.qp_solver, so)
-            fn = ca.external("nmpc_rti", str(so))
+                log.info("nmpc: compiling the RTI step (%s) to %s", kind, so)
+                if direct:
+                    sQ = _sqrt_Q(p)
+                    nmpc_hpipm.compile_so(p, veh, _rk4_step,
+                                          lambda x, xr: _state_residual(x, xr, sQ), _HESS_REG,
+                                          _qp_options("hpipm", p.nodes), _CFLAGS, so)
+                else:
+                    _compile(_build_rti(p, veh, self.qp_solver), self.qp_solver, so)
+            fn = so if direct else ca.external("nmpc_rti", str(so))
         except Exception as exc:  # no compiler, no cache dir, casadi change, ...
             log.warning("nmpc: code generation unavailable (%s); running uncompiled", exc)
             return None
         self.compiled = True
         self.so_path = so
         return fn
-
-    def _load_direct(self, p: NmpcParams, veh: VehicleParams) -> Path | None:
-        """The RTI step as C calling HPIPM directly (nmpc_hpipm), compiled once."""
-        try:
-            so = cache_dir() / f"nmpc_hpipm_direct_{_problem_key(p, veh)}.so"
-            if not so.exists():
-                log.info("nmpc: compiling the RTI step (hpipm, direct) to %s", so)
-                sQ = _sqrt_Q(p)
-                nmpc_hpipm.compile_so(p, veh, _rk4_step,
-                                      lambda x, xr: _state_residual(x, xr, sQ), _HESS_REG,
-                                      _qp_options("hpipm", p.nodes), _CFLAGS, so)
-        except Exception as exc:  # no compiler, no cache dir, casadi change, ...
-            log.warning("nmpc: code generation unavailable (%s); running uncompiled", exc)
-            return None
-        self.compiled = True
-        self.so_path = so
-        return so
 
     def reset(self) -> None:
         """Forget the warm start: the next step starts cold from the reference."""
