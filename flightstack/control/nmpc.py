@@ -329,7 +329,9 @@ class NmpcOutput:
     x_pred: np.ndarray  # (N+1, 13) predicted states
     u_pred: np.ndarray  # (N, 4) predicted inputs
     status: int  # STATUS_OK = 0; nonzero: the shifted previous solution's input is returned
-    qp_iterations: int  # QP solver iterations of this call (summed on a cold start; -1 unknown)
+    # QP solver iterations of this call (summed on a cold start; -1 unknown; 0 for a QP
+    # whose optimum was the unconstrained one, solved by one Riccati recursion)
+    qp_iterations: int
     kkt_residual: float  # NLP KKT residual at the last linearisation point (inf-norm)
 
 
@@ -337,7 +339,9 @@ class Nmpc:
     """The NMPC block: ``step(x0, ref)`` once per outer-loop sample.
 
     Attributes: ``N`` (nodes), ``dt`` (delta_t = H_t / N, s), ``qp_solver``,
-    ``compiled`` (True when the generated C code runs), ``so_path``.
+    ``compiled`` (True when the generated C code runs), ``so_path``,
+    ``qp_unconstrained`` (compiled HPIPM: the last QP's optimum was the one without
+    the input bounds, inside them; nmpc_hpipm).
 
     Warm start: the previous solution is shifted by the time the reference
     moved on, (ref.t0 - previous ref.t0) / dt nodes, interpolating linearly
@@ -365,6 +369,7 @@ class Nmpc:
         self.so_path: Path | None = None
         self.gn_iterations = 0  # Gauss-Newton iterations of the last step (diagnostics)
         self._qp_iter = None  # the compiled library's iteration count (a C global)
+        self.qp_unconstrained = False
         fn = None
         if params.codegen and self.qp_solver in CODEGEN_SOLVERS:
             fn = self._load_compiled(params, vehicle)
@@ -567,6 +572,8 @@ class Nmpc:
             else:
                 self._call()
             n = self._iterations()
+            if self._direct is not None:
+                self.qp_unconstrained = bool(self._direct.unconstrained.value)
             n_qp = -1 if n < 0 or n_qp < 0 else n_qp + n
             self.gn_iterations = it + 1
             info = self._info

@@ -73,13 +73,21 @@ static const double HESS_REG = @HESS_REG@;
 
 int nmpc_qp_status = -1, nmpc_qp_iter = -1;
 
+/* 1: try the unconstrained solve first (below); 0: always the bounded IPM */
+int nmpc_qp_fast_path = 1;
+/* 1 when the last feedback's QP optimum was the unconstrained one */
+int nmpc_qp_unconstrained = 0;
+
 static int ready = 0;
-static struct d_ocp_qp_dim dim;
-static struct d_ocp_qp qp;
-static struct d_ocp_qp_sol sol;
-static struct d_ocp_qp_ipm_arg arg;
-static struct d_ocp_qp_ipm_ws ws;
+/* the QP with its input bounds (qp: solved by the IPM), and the same QP without them
+   (qp_free: no inequality, so HPIPM solves it with one Riccati recursion) */
+static struct d_ocp_qp_dim dim, dim_free;
+static struct d_ocp_qp qp, qp_free;
+static struct d_ocp_qp_sol sol, sol_free;
+static struct d_ocp_qp_ipm_arg arg, arg_free;
+static struct d_ocp_qp_ipm_ws ws, ws_free;
 static int nx[NN + 1], nu[NN + 1], nbx[NN + 1], nbu[NN + 1], ng[NN + 1], ns[NN + 1];
+static int nbu_free[NN + 1];
 static double A[NN][NXS * NXS], B[NN][NXS * NUS], b[NN][NXS];
 static double Q[NN + 1][NXS * NXS], S[NN + 1][NUS * NXS], R[NN + 1][NUS * NUS];
 static double q[NN + 1][NXS], r[NN + 1][NUS], lbu[NN + 1][NUS], ubu[NN + 1][NUS];
@@ -89,12 +97,35 @@ static double *hA[NN], *hB[NN], *hb[NN], *hQ[NN + 1], *hS[NN + 1], *hR[NN + 1];
 static double *hq[NN + 1], *hr[NN + 1], *hlbu[NN + 1], *hubu[NN + 1];
 static int *hidxbu[NN + 1];
 
+/* One HPIPM problem of the horizon's sizes with nb[k] input bounds at stage k. */
+static int create(const int* nb, struct d_ocp_qp_dim* d, struct d_ocp_qp* p,
+                  struct d_ocp_qp_sol* s, struct d_ocp_qp_ipm_arg* a,
+                  struct d_ocp_qp_ipm_ws* w) {
+  void *m = malloc(d_ocp_qp_dim_memsize(NN));
+  if (!m) return -1;
+  d_ocp_qp_dim_create(NN, d, m);
+  d_ocp_qp_dim_set_all(nx, nu, nbx, (int*) nb, ng, ns, d);
+  if (!(m = malloc(d_ocp_qp_memsize(d)))) return -1;
+  d_ocp_qp_create(d, p, m);
+  if (!(m = malloc(d_ocp_qp_sol_memsize(d)))) return -1;
+  d_ocp_qp_sol_create(d, s, m);
+  if (!(m = malloc(d_ocp_qp_ipm_arg_memsize(d)))) return -1;
+  d_ocp_qp_ipm_arg_create(d, a, m);
+  d_ocp_qp_ipm_arg_set_default(SPEED, a);
+  a->mu0 = @MU0@;
+  a->iter_max = @ITER_MAX@;
+@ARGS@
+  if (!(m = malloc(d_ocp_qp_ipm_ws_memsize(d, a)))) return -1;
+  d_ocp_qp_ipm_ws_create(d, a, w, m);
+  return 0;
+}
+
 static int setup(void) {
   int k, i;
   for (k = 0; k <= NN; ++k) {
     nx[k] = k == 0 ? 0 : NXS;   /* x_0 is eliminated: it is the measurement */
     nu[k] = k == NN ? 0 : NUS;  /* no input at the last node */
-    nbx[k] = 0; nbu[k] = nu[k]; ng[k] = 0; ns[k] = 0;
+    nbx[k] = 0; nbu[k] = nu[k]; ng[k] = 0; ns[k] = 0; nbu_free[k] = 0;
     for (i = 0; i < NUS; ++i) idxbu[k][i] = i;
     hQ[k] = Q[k]; hS[k] = S[k]; hR[k] = R[k]; hq[k] = q[k]; hr[k] = r[k];
     hlbu[k] = lbu[k]; hubu[k] = ubu[k]; hidxbu[k] = idxbu[k];
@@ -104,22 +135,8 @@ static int setup(void) {
   memset(R, 0, sizeof R);
   for (k = 0; k < NN; ++k)
     for (i = 0; i < NUS; ++i) R[k][i * NUS + i] = R_DIAG[i] + HESS_REG;
-  void *m = malloc(d_ocp_qp_dim_memsize(NN));
-  if (!m) return -1;
-  d_ocp_qp_dim_create(NN, &dim, m);
-  d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &dim);
-  if (!(m = malloc(d_ocp_qp_memsize(&dim)))) return -1;
-  d_ocp_qp_create(&dim, &qp, m);
-  if (!(m = malloc(d_ocp_qp_sol_memsize(&dim)))) return -1;
-  d_ocp_qp_sol_create(&dim, &sol, m);
-  if (!(m = malloc(d_ocp_qp_ipm_arg_memsize(&dim)))) return -1;
-  d_ocp_qp_ipm_arg_create(&dim, &arg, m);
-  d_ocp_qp_ipm_arg_set_default(SPEED, &arg);
-  arg.mu0 = @MU0@;
-  arg.iter_max = @ITER_MAX@;
-@ARGS@
-  if (!(m = malloc(d_ocp_qp_ipm_ws_memsize(&dim, &arg)))) return -1;
-  d_ocp_qp_ipm_ws_create(&dim, &arg, &ws, m);
+  if (create(nbu, &dim, &qp, &sol, &arg, &ws)) return -1;
+  if (create(nbu_free, &dim_free, &qp_free, &sol_free, &arg_free, &ws_free)) return -1;
   ready = 1;
   return 0;
 }
@@ -186,6 +203,9 @@ int nmpc_rti_prepare(const double* X, const double* U, const double* XR, const d
   }
   d_ocp_qp_set_all(hA, hB, hb, hQ, hS, hR, hq, hr, NULL, NULL, NULL, hidxbu, hlbu, hubu,
                    NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, &qp);
+  d_ocp_qp_set_all(hA, hB, hb, hQ, hS, hR, hq, hr, NULL, NULL, NULL, hidxbu, hlbu, hubu,
+                   NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL, NULL,
+                   &qp_free);
   prepared = 1;
   return 0;
 }
@@ -201,17 +221,42 @@ int nmpc_rti_feedback(const double* x0, const double* X, const double* U, const 
   if (!prepared) return -2;
   prepared = 0;
   b_max = amax(prep_b_max, stage_dyn(0, x0, X, U));
-  d_ocp_qp_set_B(0, B[0], &qp);
-  d_ocp_qp_set_b(0, b[0], &qp);
-  d_ocp_qp_ipm_solve(&qp, &sol, &arg, &ws);
-  d_ocp_qp_ipm_get_status(&ws, &nmpc_qp_status);
-  d_ocp_qp_ipm_get_iter(&ws, &nmpc_qp_iter);
+  /* The QP is strictly convex (Q_k, R > 0), so when the minimiser without the input
+     bounds lies within them it is the bounded QP's optimum too (KKT with no bound
+     active): one Riccati recursion instead of the IPM's iterations, each a
+     factorisation. The usual case away from saturation; otherwise the IPM. */
+  struct d_ocp_qp_sol* s = &sol;
+  struct d_ocp_qp_ipm_ws* w = &ws;
+  nmpc_qp_unconstrained = 0;
+  if (nmpc_qp_fast_path) {
+    int inside = 1;
+    d_ocp_qp_set_B(0, B[0], &qp_free);
+    d_ocp_qp_set_b(0, b[0], &qp_free);
+    d_ocp_qp_ipm_solve(&qp_free, &sol_free, &arg_free, &ws_free);
+    for (k = 0; k < NN && inside; ++k) {
+      d_ocp_qp_sol_get_u(k, &sol_free, du[k]);
+      for (i = 0; i < NUS; ++i)
+        if (!(du[k][i] >= lbu[k][i] && du[k][i] <= ubu[k][i])) inside = 0;  /* NaN too */
+    }
+    if (inside) {
+      s = &sol_free;
+      w = &ws_free;
+      nmpc_qp_unconstrained = 1;
+    }
+  }
+  if (!nmpc_qp_unconstrained) {
+    d_ocp_qp_set_B(0, B[0], &qp);
+    d_ocp_qp_set_b(0, b[0], &qp);
+    d_ocp_qp_ipm_solve(&qp, &sol, &arg, &ws);
+  }
+  d_ocp_qp_ipm_get_status(w, &nmpc_qp_status);
+  d_ocp_qp_ipm_get_iter(w, &nmpc_qp_iter);
   double res_stat, res_eq;
-  d_ocp_qp_ipm_get_max_res_stat(&ws, &res_stat);
-  d_ocp_qp_ipm_get_max_res_eq(&ws, &res_eq);
+  d_ocp_qp_ipm_get_max_res_stat(w, &res_stat);
+  d_ocp_qp_ipm_get_max_res_eq(w, &res_eq);
   for (k = 0; k <= NN; ++k) {
-    if (k < NN) d_ocp_qp_sol_get_u(k, &sol, du[k]);
-    if (k > 0) d_ocp_qp_sol_get_x(k, &sol, dx[k]);
+    if (k < NN) d_ocp_qp_sol_get_u(k, s, du[k]);
+    if (k > 0) d_ocp_qp_sol_get_x(k, s, dx[k]);
   }
   for (i = 0; i < NXS; ++i) X_new[i] = x0[i];
   for (k = 0; k < NN; ++k) {
@@ -286,7 +331,7 @@ def generate_source(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opt
     c_min = np.concatenate([[p.T_min_N], -np.asarray(p.omega_c_max)])
     c_max = np.concatenate([[p.T_max_N], np.asarray(p.omega_c_max)])
     hp = hpipm_opts["hpipm"]
-    args = "\n".join(f"  arg.{k} = {v!r};" for k, v in _HPIPM_ARGS.items())
+    args = "\n".join(f"  a->{k} = {v!r};" for k, v in _HPIPM_ARGS.items())
     solve = (_C_SOLVE.replace("@N@", str(p.nodes)).replace("@NX@", str(NX))
              .replace("@NU@", str(NU)).replace("@R_DIAG@", _c_list(R_diag))
              .replace("@C_MIN@", _c_list(c_min)).replace("@C_MAX@", _c_list(c_max))
@@ -329,6 +374,10 @@ class DirectRti:
         self._feedback.argtypes = [ctypes.c_void_p] * 8
         self.status = ctypes.c_int.in_dll(self.lib, "nmpc_qp_status")
         self.iterations = ctypes.c_int.in_dll(self.lib, "nmpc_qp_iter")
+        # the last feedback's optimum was the unconstrained QP's (one Riccati recursion)
+        self.unconstrained = ctypes.c_int.in_dll(self.lib, "nmpc_qp_unconstrained")
+        # 0: every feedback runs the bounded IPM (tests compare the two)
+        self.fast_path = ctypes.c_int.in_dll(self.lib, "nmpc_qp_fast_path")
         self._ret = 0
 
     def __call__(self) -> None:

@@ -96,7 +96,8 @@ def test_api_shape(nmpc):
     assert out.x_pred.shape == (nmpc.N + 1, 13) and out.u_pred.shape == (nmpc.N, 4)
     assert out.omega_d_B.shape == (3,) and out.omega_c_B.shape == (3,)
     assert isinstance(out.T_d, float) and isinstance(out.status, int)
-    assert out.qp_iterations != 0
+    # known, or 0: the compiled HPIPM step found the unconstrained optimum (one Riccati)
+    assert out.qp_iterations > 0 or (out.qp_iterations == 0 and nmpc.qp_unconstrained)
 
 
 def test_recovers_perturbed_hover_on_its_own_model(nmpc):
@@ -135,6 +136,7 @@ def test_input_bounds_hold_far_from_the_reference(nmpc):
     nmpc.reset()
     out = nmpc.step(hover_state(HOVER_P - [0.0, 0.0, 5.0]), hover_ref(nmpc))
     assert out.T_d <= P.T_max_N + 1e-6 and out.T_d > P.T_max_N - 1.0
+    assert not nmpc.qp_unconstrained and out.qp_iterations != 0  # bounds active: the IPM
     # 4 m to the side: the tilt-rate commands saturate, within their bounds
     nmpc.reset()
     out = nmpc.step(hover_state(HOVER_P + [4.0, 0.0, 0.0]), hover_ref(nmpc))
@@ -234,8 +236,41 @@ def test_codegen_and_uncompiled_paths_agree(nmpc_vm):
         # The compiled path hands HPIPM the blocks directly (nmpc_hpipm), the other one
         # through casadi's conic (rows scaled, sparse projections): the same QP up to
         # rounding, which can move an IPM exit test by one iteration on a cold start.
-        assert abs(a.qp_iterations - b.qp_iterations) <= 1
+        # (The compiled path reports 0 when the unconstrained optimum was the answer.)
+        assert (a.qp_iterations == 0 if gcc.qp_unconstrained
+                else abs(a.qp_iterations - b.qp_iterations) <= 1)
         x = simulate(x, np.concatenate([[a.T_d], a.omega_c_B]), 0.01)
+
+
+def test_unconstrained_solve_is_the_bounded_optimum(nmpc):
+    """The compiled HPIPM step's fast path (nmpc_hpipm): where the QP's minimiser
+    without the input bounds lies within them, it is returned instead of the IPM's.
+    The same closed loop with the fast path off gives the same steps, to the IPM's
+    tolerance, and the fast path is taken where no bound is active."""
+    if nmpc._direct is None:
+        pytest.skip("no compiled HPIPM step")
+    fast = nmpc._direct.fast_path
+    runs = {}
+    try:
+        for on in (1, 0):
+            fast.value = on
+            nmpc.reset()
+            x, outs, flags = perturbed_state(), [], []
+            for k in range(40):
+                outs.append(nmpc.step(x, hover_ref(nmpc, t0=0.01 * k)))
+                flags.append(nmpc.qp_unconstrained)
+                x = simulate(x, np.concatenate([[outs[-1].T_d], outs[-1].omega_c_B]), 0.01)
+            runs[on] = (outs, flags)
+    finally:
+        fast.value = 1
+    (fo, ff), (io, iflags) = runs[1], runs[0]
+    assert not any(iflags) and all(o.qp_iterations > 0 for o in io)
+    assert sum(ff) >= 30  # the perturbed start may saturate; the recovery does not
+    for a, b, unc in zip(fo, io, ff, strict=True):
+        assert a.status == b.status == STATUS_OK
+        assert (a.qp_iterations == 0) == unc
+        assert np.abs(a.u_pred - b.u_pred).max() < 1e-5
+        assert np.abs(a.x_pred - b.x_pred).max() < 1e-5
 
 
 def test_codegen_falls_back_without_a_compiler(monkeypatch, tmp_path):
