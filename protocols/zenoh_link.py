@@ -234,12 +234,15 @@ class BatchPublisher:
     ``put(data)`` queues one encoded message; the queue goes out as one zenoh
     sample once it holds ``max_count`` messages or its oldest is ``max_age_s``
     old (wall clock, checked at each put), and on :meth:`flush`. A queue of one
-    goes out as the plain message. With the defaults a 500 Hz stream leaves at
-    ~100 Hz in real time (5 samples per batch, <= 10 ms late) and at 1/10 of
-    the rate when unpaced. ``max_count = 1`` publishes every message at once.
+    goes out as the plain message. With the defaults a stream leaves at ~100 Hz
+    of wall clock whatever its rate: 5 samples per batch for 500 Hz in real
+    time, ~60 for an unpaced lockstep pair at 12 times real time (each put with
+    a subscriber cost its caller ~100 us plus the bytes; batches of 10 cost
+    the unpaced pair 15 % of its speed). ``max_count = 1`` publishes every
+    message at once.
     """
 
-    def __init__(self, publisher, max_count: int = 10, max_age_s: float = 0.01,
+    def __init__(self, publisher, max_count: int = 100, max_age_s: float = 0.01,
                  clock: Callable[[], float] = time.monotonic):
         if not 1 <= max_count <= msgs.MAX_BATCH:
             raise ValueError(f"max_count must be in 1..{msgs.MAX_BATCH}, got {max_count}")
