@@ -25,6 +25,15 @@ def drain(m) -> None:
         pass
 
 
+def pump(m, seconds: float) -> None:
+    """Read (and drop) what arrives for ``seconds``: a wait that keeps the UDP buffer
+    empty. The vehicle's telemetry fills the default buffer in ~1 s, after which the
+    kernel drops datagrams, a STATUSTEXT among them (sent once, as by PX4)."""
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        m.recv_match(blocking=True, timeout=min(0.1, left))
+
+
 def command(m, cmd, *params, timeout_s=5.0):
     """COMMAND_LONG to system 1, component 1 (unset params NaN); the ACK's result."""
     drain(m)

@@ -11,6 +11,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from bench.sitl_pair import Pair, wait_for_line  # noqa: E402
 from tests.mavlink_client import command as _command  # noqa: E402
+from tests.mavlink_client import pump  # noqa: E402
 from tests.mavlink_client import udp_port as _udp_port  # noqa: E402
 
 M = mavutil.mavlink
@@ -47,7 +48,7 @@ def test_flight_stack_waits_for_a_new_simulator():
             time.sleep(1.0)
             assert _command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
             assert _command(m, M.MAV_CMD_NAV_TAKEOFF) == M.MAV_RESULT_ACCEPTED
-            time.sleep(3.0)  # climbing
+            pump(m, 3.0)  # climbing; read meanwhile, or the coming STATUSTEXT may be dropped
             t_kill = time.monotonic()
             pair.sitl.send_signal(signal.SIGKILL)
             pair.sitl.wait(timeout=10)
@@ -64,7 +65,7 @@ def test_flight_stack_waits_for_a_new_simulator():
             pair.start_sitl()
             t_back = _wait_text(m, "Simulator link regained", 30)
             print(f"new simulator: connected {t_back - t_new:.2f} s after its start")
-            time.sleep(1.5)
+            pump(m, 1.5)
             assert _command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
             assert _armed(m)
             assert _command(m, M.MAV_CMD_COMPONENT_ARM_DISARM, 0) == M.MAV_RESULT_ACCEPTED
