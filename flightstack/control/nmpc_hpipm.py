@@ -16,8 +16,8 @@ of the Gauss-Newton linearisation, and a short hand-written C function
 (A_k, B_k the Jacobians of f_D (eq. 13's RK4 step) at the warm start, b_k its
 shooting gap f_D(x_k, u_k) - x_{k+1}; Q_k = J^T J + reg I and q_k = J^T r of
 the node's weighted residual r (eq. 13 with eq. 14's attitude error), R the
-input weight + reg I, r_k = R (u_k - u_ref,k)), and solves it with one HPIPM
-workspace created once. It returns what the casadi route returns: the updated
+input weight + reg I, r_k = R (u_k - u_ref,k)), and solves it with HPIPM
+workspaces created once. It returns what the casadi route returns: the updated
 warm start and info = [kkt, qp_res, cost]. At the QP solution the Lagrangian's
 gradient at the linearisation point, with the QP's multipliers, is -H dw, so
 kkt = max(|H dw|_inf, |b|_inf); qp_res is the largest of HPIPM's stationarity
@@ -28,6 +28,15 @@ The step is split as RTI steps are: ``nmpc_rti_prepare`` builds the whole QP but
 stage 0's dynamics (the only part that needs the measured x_0) and puts it into
 HPIPM; ``nmpc_rti_feedback`` adds stage 0 at x_0, solves and updates;
 ``nmpc_rti_solve`` is the two. ``Nmpc.prepare`` runs the first between samples.
+
+The feedback first solves the same QP without the input bounds (a second HPIPM
+problem with no inequality, which HPIPM solves by one Riccati recursion). The QP
+is strictly convex (Q_k, R > 0), so when that minimiser lies within the bounds
+it is the bounded QP's optimum too; only otherwise does HPIPM's IPM run, whose
+iterations are each a factorisation (2-3 here). At hover this took the
+feedback from 170 to 66-80 us (casadi's BLASFEO is its generic build). The C
+global ``nmpc_qp_fast_path = 0`` turns it off (tests compare the two);
+``nmpc_qp_unconstrained`` says which one the last feedback used.
 """
 
 from __future__ import annotations
