@@ -361,10 +361,22 @@ def compile_so(p, veh, rk4_step, state_residual, hess_reg: float, hpipm_opts: di
                   so_path, cflags, ("-lhpipm", "-lblasfeo"), casadi_libs=True)
 
 
+# The library's state (its QP, workspaces, what was prepared) is static, one per
+# loaded file, and a process that loads the same file twice gets one copy: per file,
+# the DirectRti whose preparation that state now holds.
+_prepared_by: dict[str, DirectRti | None] = {}
+
+
 class DirectRti:
-    """The compiled library behind a zero-argument call on fixed numpy buffers."""
+    """The compiled library behind a zero-argument call on fixed numpy buffers.
+
+    Several instances on one library (two controllers in one process) share its
+    static state; :meth:`feedback` after another instance's step or preparation
+    runs the whole step instead (the same result: its buffers are unchanged).
+    """
 
     def __init__(self, so_path: Path, x0, X, U, XR, UR, Xo, Uo, info):
+        self._key = str(Path(so_path).resolve())
         self.lib = ctypes.CDLL(str(so_path))
         fn = self.lib.nmpc_rti_solve
         fn.restype = ctypes.c_int
@@ -391,14 +403,20 @@ class DirectRti:
 
     def __call__(self) -> None:
         """Preparation and feedback (one whole RTI step)."""
+        _prepared_by[self._key] = None
         self._ret = self._fn(*self._ptrs)
 
     def prepare(self) -> int:
         """The RTI preparation on X, U, X_ref, U_ref (everything but x0's stage)."""
+        _prepared_by[self._key] = self
         return self._prep(*self._ptrs[1:5])
 
     def feedback(self) -> None:
         """The RTI feedback with x0, after :meth:`prepare` on unchanged buffers."""
+        if _prepared_by.get(self._key) is not self:  # another instance's state: redo all
+            self()
+            return
+        _prepared_by[self._key] = None
         self._ret = self._feedback(*self._ptrs)
 
     def ret(self) -> int:

@@ -61,3 +61,26 @@ def test_a_trajectory_changed_after_preparing_is_used_not_the_prepared_one():
     a = _fly(traj, prepare=False, samples=400, change_at=203)  # after sample 202 prepared 203
     b = _fly(traj, prepare=True, samples=400, change_at=203)
     assert np.array_equal(a, b)
+
+
+def test_two_controllers_in_one_process_do_not_share_a_preparation():
+    """The compiled step's state is static, one per library file: a controller whose
+    preparation was overwritten by another one's step redoes the whole step."""
+    traj = Hover(np.array([0.0, 0.0, 2.0]))
+    alone = _fly(traj, prepare=True, samples=300)
+    sims = [Simulation(AF, SP, Scenario.from_defaults("static", SP.scenario, seed=s))
+            for s in (3, 11)]
+    ctrls = [make_controller("dca", P, traj), make_controller("dca", P, Hover(np.zeros(3)))]
+    for c in ctrls:
+        c.prepare(0.0)
+    out = []
+    for _ in range(300):
+        for i, (sim, c) in enumerate(zip(sims, ctrls, strict=True)):
+            s = sim.sample()
+            t_usec = round(s.t * 1e6)
+            u, st = c.step(Measurement(t_usec * 1e-6, s.p_W, s.q_WB, s.v_W, s.omega_B))
+            if i == 0:
+                out.append(np.r_[u, st.T_d_N, st.omega_d_B, st.nmpc_status])
+            c.prepare_next((t_usec + 2000) * 1e-6)  # the second one overwrites the first's
+            sim.advance(u)
+    assert np.array_equal(np.array(out), alone)
