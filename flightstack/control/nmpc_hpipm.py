@@ -107,13 +107,13 @@ static double *hq[NN + 1], *hr[NN + 1], *hlbu[NN + 1], *hubu[NN + 1];
 static int *hidxbu[NN + 1];
 
 /* One HPIPM problem of the horizon's sizes with nb[k] input bounds at stage k. */
-static int create(const int* nb, struct d_ocp_qp_dim* d, struct d_ocp_qp* p,
+static int create(int* nb, struct d_ocp_qp_dim* d, struct d_ocp_qp* p,
                   struct d_ocp_qp_sol* s, struct d_ocp_qp_ipm_arg* a,
                   struct d_ocp_qp_ipm_ws* w) {
   void *m = malloc(d_ocp_qp_dim_memsize(NN));
   if (!m) return -1;
   d_ocp_qp_dim_create(NN, d, m);
-  d_ocp_qp_dim_set_all(nx, nu, nbx, (int*) nb, ng, ns, d);
+  d_ocp_qp_dim_set_all(nx, nu, nbx, nb, ng, ns, d);
   if (!(m = malloc(d_ocp_qp_memsize(d)))) return -1;
   d_ocp_qp_create(d, p, m);
   if (!(m = malloc(d_ocp_qp_sol_memsize(d)))) return -1;
