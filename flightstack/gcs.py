@@ -74,11 +74,23 @@ the same ``command`` to the sender, on the link it came in on):
 * A result other than ACCEPTED / IN_PROGRESS with a reason sends the reason
   as STATUSTEXT (WARNING); a text the commander also queues within
   :data:`TEXT_DEDUP_S` is sent once.
-* Duplicates: an *action* command (arm .. reposition) equal to one executed
-  within :data:`DUPLICATE_WINDOW_S` (same sender, command and params,
-  ``confirmation`` ignored) that was ACCEPTED or IN_PROGRESS is answered with
-  the same result and not executed again (a client retrying after a lost
-  ACK). Refusals are re-evaluated, so a retry after fixing the cause works.
+* Duplicates (issue 15: an ACK must never claim what did not happen): the
+  cached ACK of an *action* command (arm .. reposition) is replayed, without
+  executing it again, only for a true retransmission of the last action
+  command: the same sender, message (LONG / INT), command and raw params,
+  within :data:`DUPLICATE_WINDOW_S` of its execution, which was ACCEPTED or
+  IN_PROGRESS, and which nothing has superseded: no action command (from
+  any sender, whatever its result) and no mission change (upload, clear,
+  MISSION_SET_CURRENT) was handled since, and the vehicle's armed state and
+  custom_mode are what the command left (a failsafe or the end of a phase
+  supersedes it too). COMMAND_LONG says it is a retransmission by its
+  ``confirmation`` (0 = the first transmission, as MAVLink defines it), so it
+  must be higher than the last one seen for that command; COMMAND_INT has no
+  such field, and an identical one with nothing in between would leave the
+  vehicle where re-executing it would. Everything else is executed, as PX4
+  executes every new command (the commander's requests are idempotent:
+  "already in ..."). Refusals are re-evaluated, so a retry after fixing the
+  cause works.
 
 Parameters (:class:`flightstack.param_store.ParamStore`): PARAM_REQUEST_LIST
 streams every PARAM_VALUE, paced at :data:`PARAM_RATE_HZ` (restarted by a
@@ -480,6 +492,22 @@ class _Cmd:
     frame: int | None  # None for COMMAND_LONG (PX4 reads it as MAV_FRAME_GLOBAL)
     src: tuple[int, int]
     raw: bytes  # params as bytes, for the duplicate check
+    msg_id: int = M.MAVLINK_MSG_ID_COMMAND_LONG  # COMMAND_LONG or COMMAND_INT
+    confirmation: int | None = None  # COMMAND_LONG's (0: first transmission); INT: None
+
+
+@dataclass
+class _Executed:
+    """The last action command handled, for the duplicate check (see the module doc)."""
+
+    src: tuple[int, int]
+    msg_id: int
+    command: int
+    raw: bytes
+    confirmation: int | None  # the highest seen of this command (COMMAND_LONG), else None
+    t: float  # monotonic time of the execution
+    result: int  # ACCEPTED or IN_PROGRESS (a refusal is not cached)
+    vehicle: tuple  # (armed, custom_mode) as the command left them
 
 
 @dataclass(frozen=True)
@@ -636,7 +664,7 @@ class GcsLinks:
             M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._on_mission_set_current,
             M.MAVLINK_MSG_ID_MISSION_ACK: lambda link, msg: None,  # end of a download
         }
-        self._recent: dict[tuple, tuple[float, int, str]] = {}  # duplicate check
+        self._last_action: _Executed | None = None  # duplicate check (see the module doc)
         self._texts_sent: dict[str, float] = {}
         self._text_id = 0
         self._snap = None
@@ -1257,6 +1285,7 @@ class GcsLinks:
                 return M.MAV_MISSION_ERROR, text or "mission refused"
         self._mission = list(wire)
         self._progress_key = None
+        self._last_action = None  # a new mission supersedes the last command (MISSION_START)
         return M.MAV_MISSION_ACCEPTED, ""
 
     def _on_mission_count(self, link, msg) -> None:
@@ -1444,6 +1473,7 @@ class GcsLinks:
             result, text = _result(setter(seq))
             if result != ACCEPTED and text:
                 self.statustext(text, M.MAV_SEVERITY_WARNING)
+            self._last_action = None  # supersedes the last command (MISSION_START)
         self._snap = None
         self._progress_key = None
         self._send_all(self._mission_current)
@@ -1596,8 +1626,10 @@ class GcsLinks:
             py = math.nan if y in _I32_UNSET else y * scale
             p = [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
                  px, py, float(msg.z)]
+        mid = msg.get_msgId()
+        conf = int(msg.confirmation) if mid == M.MAVLINK_MSG_ID_COMMAND_LONG else None
         return _Cmd(int(msg.command), p, frame, (msg.get_srcSystem(), msg.get_srcComponent()),
-                    raw)
+                    raw, mid, conf)
 
     def _on_command(self, link: LinkState, msg) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -1606,15 +1638,16 @@ class GcsLinks:
         cmd = self._parse_command(msg)
         self.counters["commands"] += 1
         now = time.monotonic()
-        key = (cmd.src, cmd.command, cmd.raw)
-        if cmd.command in self._action_commands:
-            self._recent = {k: v for k, v in self._recent.items()
-                            if now - v[0] < DUPLICATE_WINDOW_S}
-            prev = self._recent.get(key)
-            if prev is not None:
+        action = cmd.command in self._action_commands
+        if action:
+            prev = self._last_action
+            if self._retransmission_of(prev, cmd, now):
+                if cmd.confirmation is not None:
+                    prev.confirmation = cmd.confirmation
                 self.counters["commands_duplicate"] += 1
-                self._ack(link, cmd, prev[1])
+                self._ack(link, cmd, prev.result)
                 return
+            self._last_action = None  # this one supersedes it, whatever its result
         handler = self._commands.get(cmd.command)
         if handler is None:
             result, text = UNSUPPORTED, ""
@@ -1626,11 +1659,30 @@ class GcsLinks:
                 log.exception("command %d failed", cmd.command)
                 result, text = FAILED, f"command {cmd.command} failed: {exc}"
             self._snap = None  # the command may have changed the state
-        if cmd.command in self._action_commands and result in (ACCEPTED, IN_PROGRESS):
-            self._recent[key] = (now, result, text)
+        if action and result in (ACCEPTED, IN_PROGRESS):
+            self._last_action = _Executed(cmd.src, cmd.msg_id, cmd.command, cmd.raw,
+                                          cmd.confirmation, now, result, self._vehicle_key())
         self._ack(link, cmd, result)
         if text and result not in (ACCEPTED, IN_PROGRESS):
             self.statustext(text, M.MAV_SEVERITY_WARNING)
+
+    def _vehicle_key(self) -> tuple:
+        """(armed, custom_mode) now: what a command leaves and a failsafe changes."""
+        snap = self._snapshot(fresh=True)
+        return bool(getattr(snap, "armed", False)), int(getattr(snap, "custom_mode", 0))
+
+    def _retransmission_of(self, prev: _Executed | None, cmd: _Cmd, now: float) -> bool:
+        """Is ``cmd`` a retransmission of ``prev``, the last action command handled, that
+        nothing has superseded? (The rules: the module doc, "Duplicates".)"""
+        if prev is None or now - prev.t >= DUPLICATE_WINDOW_S:
+            return False
+        if (prev.src, prev.msg_id, prev.command, prev.raw) != (cmd.src, cmd.msg_id,
+                                                               cmd.command, cmd.raw):
+            return False
+        # COMMAND_LONG: confirmation 0 is a first transmission; a retransmission counts up
+        if cmd.confirmation is not None and not cmd.confirmation > prev.confirmation:
+            return False
+        return self._vehicle_key() == prev.vehicle
 
     def _ack(self, link: LinkState, cmd: _Cmd, result: int) -> None:
         self.counters["acks"] += 1

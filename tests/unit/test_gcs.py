@@ -404,7 +404,7 @@ def test_commands_for_another_system_or_component_are_ignored(rig):
 
 def test_duplicate_command_is_answered_and_executed_once(rig):
     c = rig.gcs
-    for conf in (0, 0, 1):  # retries, one with the confirmation counter raised
+    for conf in (0, 1, 2):  # the first transmission, then retries counting up
         c.mav.command_long_send(1, 1, M.MAV_CMD_NAV_TAKEOFF, conf, NAN, NAN, NAN, NAN, NAN,
                                 NAN, NAN)
     acks = [recv(c, "COMMAND_ACK", 1.0, lambda m: m.command == M.MAV_CMD_NAV_TAKEOFF)
@@ -412,19 +412,93 @@ def test_duplicate_command_is_answered_and_executed_once(rig):
     assert [a.result for a in acks] == [M.MAV_RESULT_ACCEPTED] * 3
     assert len(rig.cmdr.calls_of("takeoff")) == 1
     assert rig.links.counters["commands_duplicate"] == 2
+    # confirmation 0 is a first transmission (MAVLink): a new command, executed; a
+    # confirmation not above the last one seen is not a retransmission either
+    for conf in (0, 1, 1):
+        assert command(c, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN,
+                       confirmation=conf).result == M.MAV_RESULT_ACCEPTED
+    assert len(rig.cmdr.calls_of("takeoff")) == 3
+    assert rig.links.counters["commands_duplicate"] == 3
     # different params: a new command
-    assert command(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 495.0).result == 0
-    assert len(rig.cmdr.calls_of("takeoff")) == 2
+    assert command(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 495.0,
+                   confirmation=2).result == 0
+    assert len(rig.cmdr.calls_of("takeoff")) == 4
     # a refusal is re-evaluated (the retry after fixing the cause works)
     rig.cmdr.results["land"] = CommandResult(M.MAV_RESULT_TEMPORARILY_REJECTED, "busy")
     assert command(c, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_TEMPORARILY_REJECTED
     rig.cmdr.results["land"] = CommandResult(M.MAV_RESULT_ACCEPTED)
     assert command(c, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
     assert len(rig.cmdr.calls_of("land")) == 2
-    # after the window the same command runs again
+    # after the window the same command runs again, even as a retransmission
     time.sleep(G.DUPLICATE_WINDOW_S + 0.05)
-    assert command(c, M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+    assert command(c, M.MAV_CMD_NAV_LAND, confirmation=1).result == M.MAV_RESULT_ACCEPTED
     assert len(rig.cmdr.calls_of("land")) == 3
+
+
+def _set_mode(conn, main, sub, confirmation=0):
+    return command(conn, M.MAV_CMD_DO_SET_MODE, 1, main, sub, confirmation=confirmation).result
+
+
+def test_a_retransmission_superseded_by_another_command_is_executed(rig):
+    """Issue 15: POSCTL, AUTO.LOITER, POSCTL within the duplicate window. The third is not
+    a retransmission of the last command: it is executed (all three reach the commander),
+    even when it says it is one (confirmation 1)."""
+    c, A = rig.gcs, M.MAV_RESULT_ACCEPTED
+    for conf in (0, 1):
+        n = len(rig.cmdr.calls_of("set_mode"))
+        assert [_set_mode(c, 3, 0), _set_mode(c, 4, 3), _set_mode(c, 3, 0, conf)] == [A] * 3
+        assert [x[1] for x in rig.cmdr.calls_of("set_mode")[n:]] == [(3, 0), (4, 3), (3, 0)]
+    assert rig.links.counters["commands_duplicate"] == 0
+    # a refused command in between supersedes too
+    n = len(rig.cmdr.calls_of("set_mode"))
+    assert _set_mode(c, 3, 0) == A
+    assert command(c, M.MAV_CMD_DO_SET_MODE, 0, 4, 3).result == M.MAV_RESULT_DENIED
+    assert _set_mode(c, 3, 0, 1) == A
+    assert len(rig.cmdr.calls_of("set_mode")) == n + 2
+    # another sender's command in between supersedes it as well
+    n = len(rig.cmdr.calls_of("set_mode"))
+    assert _set_mode(c, 4, 3) == A
+    assert _set_mode(rig.api, 3, 0) == A
+    assert _set_mode(c, 4, 3, 1) == A
+    assert len(rig.cmdr.calls_of("set_mode")) == n + 3
+
+
+def test_a_retransmission_is_not_replayed_after_the_vehicle_changed_mode(rig):
+    """A failsafe (or the end of a phase) between the command and its retransmission: the
+    retransmission is executed, not answered from the cache."""
+    c, A = rig.gcs, M.MAV_RESULT_ACCEPTED
+    rig.cmdr.state = replace(rig.cmdr.state, custom_mode=6 << 16)  # as OFFBOARD leaves it
+    assert _set_mode(c, 6, 0) == A
+    rig.cmdr.state = replace(rig.cmdr.state, custom_mode=3 << 16)  # offboard lost: POSCTL
+    assert _set_mode(c, 6, 0, 1) == A
+    assert len(rig.cmdr.calls_of("set_mode")) == 2
+    # with nothing in between, the same retransmission is answered from the cache
+    assert _set_mode(c, 6, 0, 2) == A
+    assert len(rig.cmdr.calls_of("set_mode")) == 2
+    assert rig.links.counters["commands_duplicate"] == 1
+
+
+def test_command_int_retransmission_and_a_mission_change_in_between(rig):
+    """COMMAND_INT has no confirmation: an identical one from the same sender with nothing
+    in between is a retransmission; a mission change in between supersedes the command."""
+    c, A = rig.gcs, M.MAV_RESULT_ACCEPTED
+    lat, lon, _ = frames.local_to_geodetic([3.0, 10.0, 0.0], HOME)
+    args = (M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL, NAN, 1.0, NAN, NAN,
+            round(lat * 1e7), round(lon * 1e7), 494.0)
+    assert command_int(c, *args).result == A
+    assert command_int(c, *args).result == A
+    assert len(rig.cmdr.calls_of("reposition")) == 1
+    assert command_int(c, M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL, NAN, 1.0, NAN, NAN,
+                       round(lat * 1e7), round(lon * 1e7), 495.0).result == A
+    assert command_int(c, *args).result == A  # superseded by the one at 495 m
+    assert len(rig.cmdr.calls_of("reposition")) == 3
+    # MISSION_START, a mission upload (count 0: a clear), MISSION_START again: executed
+    assert command(c, M.MAV_CMD_MISSION_START).result == A
+    drain(c)
+    c.mav.mission_count_send(1, 1, 0, 0)
+    assert recv(c, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
+    assert command(c, M.MAV_CMD_MISSION_START, confirmation=1).result == A
+    assert len([x for x in rig.cmdr.calls_of("set_mode") if x[1] == (4, 4)]) == 2
 
 
 def test_handler_exception_is_caught_answered_failed_and_counted(rig):
