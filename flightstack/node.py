@@ -19,6 +19,7 @@ waits for a simulator to connect to again.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import logging
@@ -91,6 +92,16 @@ class NodeStats:
         return dict(self.__dict__)
 
 
+def controller_inputs(controller, params) -> tuple:
+    """The parameter sections ``controller`` is built from (its ``PARAM_SECTIONS``;
+    every section but the commander's for a controller that does not say), as found
+    in ``params``: equal tuples, the same controller."""
+    names = getattr(controller, "PARAM_SECTIONS", None)
+    if names is None:
+        names = tuple(f.name for f in dataclasses.fields(params) if f.name != "commander")
+    return tuple(getattr(params, n) for n in names)
+
+
 class FlightNode:
     def __init__(
         self,
@@ -109,6 +120,7 @@ class FlightNode:
         self.params = params
         self.controller = make_controller(controller, params, trajectory)
         self.controller.prepare(0.0)
+        self._built_from = controller_inputs(self.controller, params)
         # With a commander (ground-station flight) it decides the trajectory and the
         # arming state each sample; without one the node flies `trajectory`, armed.
         self.commander = commander
@@ -329,7 +341,8 @@ class FlightNode:
 
     def attach_param_store(self, store) -> None:
         """Parameters set over MAVLink: controller ones only while disarmed (guard), and
-        the controller is rebuilt with them at the next sample."""
+        the controller is rebuilt with them at the next sample. The commander's reach
+        the commander through the ground-station links' ``on_params``, not here."""
         self.param_store = store
         self._params_version = store.version
 
@@ -341,15 +354,19 @@ class FlightNode:
         store.guard = guard
 
     def _apply_params(self) -> None:
+        """Rebuild the controller if a parameter it is built from changed (only those
+        sections: a commander parameter must not throw away k_t, the Rate MRAC's
+        estimates and the NMPC's warm start)."""
         params = self.param_store.current()
         self._params_version = self.param_store.version
-        if params.__dict__ == self.params.__dict__:
+        self.params = params
+        if controller_inputs(self.controller, params) == self._built_from:
             return
         trajectory = self.controller.trajectory
-        self.params = params
         name = CONTROLLERS[params.cascade.controller]
         self.controller = make_controller(name, params, trajectory)
         self.controller.prepare(self._last_t)
+        self._built_from = controller_inputs(self.controller, params)
         log.info("parameters applied: controller %s rebuilt", self.controller.name)
 
     def latest(self) -> TelemetrySample | None:

@@ -46,6 +46,10 @@ def z_B_W(q: np.ndarray) -> tuple[float, float, float]:
 class NmpcOuterLoop:
     """The NMPC outer loop at its rate, outputs held, plus allocation and status."""
 
+    #: The parameter sections (fields of FlightParams) the controller is built from:
+    #: a change to any other section (the commander's) leaves it alone.
+    PARAM_SECTIONS: tuple[str, ...] = ("vehicle", "nmpc", "allocation", "cascade")
+
     def __init__(self, params: FlightParams, trajectory, name: str):
         self.name = name
         self.params = params
@@ -258,6 +262,8 @@ class DcaCascade(NmpcOuterLoop):
         "nmpc+thrust": (True, False),
         "nmpc+rate": (False, True),
     }
+
+    PARAM_SECTIONS = NmpcOuterLoop.PARAM_SECTIONS + ("thrust_mrac", "rate_mrac")
 
     def __init__(self, params: FlightParams, trajectory, name: str = "dca"):
         if name not in self.VARIANTS:

@@ -211,6 +211,8 @@ def nominal_rate_torque(
 class L1Nmpc(NmpcOuterLoop):
     """The L1-adaptive NMPC baseline behind the Controller interface (same NMPC as DCA)."""
 
+    PARAM_SECTIONS = NmpcOuterLoop.PARAM_SECTIONS + ("l1",)
+
     def __init__(self, params: FlightParams, trajectory, name: str = "l1"):
         super().__init__(params, trajectory, name)
         self.l1 = L1Adaptation(params.l1, params.vehicle)

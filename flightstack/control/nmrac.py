@@ -179,6 +179,8 @@ class Nmrac:
     """The Euler-angle NMRAC baseline behind the Controller interface."""
 
     NTHETA = 8
+    #: The parameter sections the controller is built from (as NmpcOuterLoop.PARAM_SECTIONS).
+    PARAM_SECTIONS = ("vehicle", "nmrac", "allocation", "cascade")
 
     def __init__(self, params: FlightParams, trajectory, name: str = "nmrac"):
         self.name = name

@@ -1,0 +1,168 @@
+"""Parameters set at run time and the flight node's controller (flightstack/node.py):
+which changes rebuild it (a parameter it is built from, on the ground) and which must
+leave it and its adaptive state alone (the commander's, same values, refusals)."""
+
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+
+from flightstack.commander import Commander
+from flightstack.control.registry import CONTROLLERS, make_controller
+from flightstack.node import FlightNode, controller_inputs
+from flightstack.param_store import ParamStore
+from flightstack.params import FlightParams, load_params
+from flightstack.trajectory import Hover
+from protocols import mavlink as mav
+
+P0 = load_params()
+HOVER_Z = 2.0
+
+
+class Conn:
+    """The simulator's end of the HIL socket: the answers, kept."""
+
+    def __init__(self):
+        self.sent = []
+
+    def sendall(self, data):
+        self.sent.append(data)
+
+
+class Vehicle:
+    """A flight node for ground stations (commander, parameter store), fed ODOMETRY
+    directly; ``fly()`` force-arms it hovering at 2 m, so the adaptation runs."""
+
+    def __init__(self, controller="dca"):
+        params = dataclasses.replace(P0, cascade=dataclasses.replace(
+            P0.cascade, controller=CONTROLLERS.index(controller)))
+        self.commander = Commander(params.commander, params.vehicle, home_W=np.zeros(3))
+        self.store = ParamStore(params)
+        self.node = FlightNode(params, controller, Hover(np.zeros(3)), armed=False,
+                               commander=self.commander, reconnect=True)
+        self.node.attach_param_store(self.store)
+        self.conn = Conn()
+        self.k = 0
+        self.z = 0.0
+
+    def sample(self, n=1):
+        for _ in range(n):
+            self.k += 1
+            m = mav.odometry(2000 * self.k, (0.0, 0.0, self.z), (1.0, 0.0, 0.0, 0.0),
+                             (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            self.node._on_odometry(m, self.conn)
+
+    def fly(self):
+        self.z = HOVER_Z
+        self.sample(3)
+        assert self.commander.arm(True, force=True).result == 0  # in the air
+        self.sample(5)
+        assert self.node._was_armed
+
+    def set(self, name, value):
+        """A PARAM_SET as the ground-station links apply it (gcs.py: store, on_params)."""
+        ok, _old, why = self.store.set(name, value)
+        if ok:
+            self.commander.set_params(self.store.current().commander)
+        return ok, why
+
+
+def _adaptive(ctrl):
+    """The DCA cascade's adaptive state and warm start (copies)."""
+    return (ctrl.thrust.k_t, list(ctrl.thrust._v_m), list(ctrl.rate._dg),
+            ctrl.nmpc._warm, ctrl.nmpc._X.copy(), ctrl.nmpc._U.copy())
+
+
+def test_a_commander_parameter_in_flight_leaves_the_controller_and_its_state(caplog):
+    v = Vehicle()
+    v.fly()
+    ctrl = v.node.controller
+    ctrl.thrust.k_t = 1.26  # as adapted to a 0.5 kg payload
+    ctrl.rate._dg[6] = 0.01  # a CoM estimate
+    before = _adaptive(ctrl)
+    with caplog.at_level(logging.INFO, logger="flightstack"):
+        assert v.set("MIS_TAKEOFF_ALT", 2.6) == (True, "")
+        assert v.store.version == 1
+        v.node._apply_params()  # what the next sample does first
+        assert v.node.controller is ctrl
+        after = _adaptive(ctrl)
+        assert after[:4] == before[:4]
+        np.testing.assert_array_equal(after[4], before[4])
+        np.testing.assert_array_equal(after[5], before[5])
+        v.sample(20)  # and the samples after it: the same controller, k_t carried on
+    assert v.node.controller is ctrl
+    assert ctrl.thrust.k_t == pytest.approx(1.26, abs=1e-3)
+    assert ctrl.rate._dg[6] == pytest.approx(0.01, abs=1e-3)
+    assert v.node.params.commander.mis_takeoff_alt == pytest.approx(2.6)  # the node has it
+    assert v.commander._params.mis_takeoff_alt == pytest.approx(2.6)  # and the commander
+    assert "rebuilt" not in caplog.text
+
+
+def test_a_storm_of_commander_parameters_in_flight_never_rebuilds(caplog):
+    v = Vehicle()
+    v.fly()
+    ctrl = v.node.controller
+    with caplog.at_level(logging.INFO, logger="flightstack"):
+        for i in range(50):
+            assert v.set("MIS_TAKEOFF_ALT", 2.5 + 0.01 * (i % 7))[0]
+            assert v.set("MPC_XY_CRUISE", 5.0 + 0.1 * (i % 3))[0]
+            assert v.set("NAV_DLL_ACT", i % 4)[0]
+            v.sample()
+    assert v.node.controller is ctrl and "rebuilt" not in caplog.text
+
+
+def test_controller_parameters_are_refused_in_flight_and_rebuild_on_the_ground(caplog):
+    v = Vehicle()
+    v.sample(3)
+    ctrl = v.node.controller
+    with caplog.at_level(logging.INFO, logger="flightstack"):
+        # the same value: nothing changes, nothing is rebuilt
+        assert v.set("TM_GAMMA_T", P0.thrust_mrac.Gamma_t)[0]
+        assert v.store.version == 0
+        v.sample()
+        assert v.node.controller is ctrl
+        # a parameter another controller is built from (L1) leaves the DCA cascade alone
+        assert v.set("L1_W_CO_THRUST", P0.l1.w_co_thrust * 2)[0]
+        v.sample()
+        assert v.node.controller is ctrl
+        # one of its own, on the ground: rebuilt with it
+        assert v.set("TM_GAMMA_T", 0.6)[0]
+        v.sample()
+        assert v.node.controller is not ctrl
+        assert v.node.controller.thrust.Gamma_t == pytest.approx(0.6)
+        assert caplog.text.count("controller dca rebuilt") == 1
+        # in the air: refused with the reason, nothing applied
+        v.fly()
+        ctrl = v.node.controller
+        ok, why = v.set("TM_GAMMA_T", 0.4)
+        assert not ok and "on the ground" in why
+        v.sample()
+        assert v.node.controller is ctrl and v.node.controller.thrust.Gamma_t == 0.6
+    assert caplog.text.count("rebuilt") == 1
+
+
+@pytest.mark.parametrize("name", CONTROLLERS)
+def test_each_controller_reads_only_the_sections_it_declares(name):
+    """PARAM_SECTIONS is what decides a rebuild: a section a controller reads but does
+    not declare would be changed without effect. Built, prepared and stepped on
+    parameters that record which sections are read."""
+    seen = set()
+
+    class Recording:
+        def __getattr__(self, attr):
+            seen.add(attr)
+            return getattr(P0, attr)
+
+    params = Recording()
+    ctrl = make_controller(name, params, Hover(np.array([0.0, 0.0, 1.0])))
+    ctrl.prepare(0.0)
+    from flightstack.control.types import Measurement
+    for k in range(12):
+        meas = Measurement(0.002 * k, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0, 0]),
+                           np.zeros(3), np.zeros(3))
+        ctrl.step(meas)
+    fields = {f.name for f in dataclasses.fields(FlightParams)}
+    assert seen & fields <= set(ctrl.PARAM_SECTIONS) <= fields, seen
+    assert "commander" not in ctrl.PARAM_SECTIONS
+    assert controller_inputs(ctrl, P0) == tuple(getattr(P0, s) for s in ctrl.PARAM_SECTIONS)
