@@ -367,6 +367,7 @@ class FlightNode:
         self.controller = make_controller(name, params, trajectory)
         self.controller.prepare(self._last_t)
         self._built_from = controller_inputs(self.controller, params)
+        self.f_max = params.vehicle.f_max_N  # the command's normalisation (HIL)
         log.info("parameters applied: controller %s rebuilt", self.controller.name)
 
     def latest(self) -> TelemetrySample | None:

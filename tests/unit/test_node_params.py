@@ -142,6 +142,15 @@ def test_controller_parameters_are_refused_in_flight_and_rebuild_on_the_ground(c
     assert caplog.text.count("rebuilt") == 1
 
 
+def test_the_vehicle_limits_reach_the_command_normalisation():
+    # the rotor command is u_N / f_max on the wire: after VEH_F_MAX changes, with the new one
+    v = Vehicle()
+    v.sample(2)
+    assert v.set("VEH_F_MAX", 20.0)[0]
+    v.sample()
+    assert v.node.f_max == 20.0 and v.node.controller.alloc.f_max == 20.0
+
+
 @pytest.mark.parametrize("name", CONTROLLERS)
 def test_each_controller_reads_only_the_sections_it_declares(name):
     """PARAM_SECTIONS is what decides a rebuild: a section a controller reads but does
