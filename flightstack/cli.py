@@ -136,6 +136,10 @@ def _start(args) -> int:
 
     params = dataclasses.replace(params, cascade=dataclasses.replace(
         params.cascade, controller=CONTROLLERS.index(args.controller)))
+    try:
+        params.validate()  # the controller of --controller can be built from the file
+    except ConfigError as exc:
+        fail("flightstack start", str(exc))
     store = ParamStore(params)
     node = FlightNode(params, args.controller, Hover(np.zeros(3)), sysid=sysid,
                       sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander,

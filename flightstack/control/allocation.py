@@ -76,6 +76,20 @@ class AllocationOutput:
 class Allocator:
     """Eq. 25 with OSQP (set up once, only q changes), behind exact fast paths."""
 
+    @staticmethod
+    def _hessian(params: AllocationParams, vehicle: VehicleParams) -> np.ndarray:
+        """G^T Q_f G + R_f I; ValueError unless positive definite."""
+        G, Q_f = vehicle.G, np.diag(np.asarray(params.Q_f, dtype=float))
+        H = G.T @ Q_f @ G + float(params.R_f) * np.eye(4)
+        if np.linalg.eigvalsh(H).min() <= 0.0:
+            raise ValueError("allocation: G^T Q_f G + R_f I must be positive definite")
+        return H
+
+    @classmethod
+    def check(cls, params: AllocationParams, vehicle: VehicleParams) -> None:
+        """ValueError if no allocator can be built from ``params`` and ``vehicle``."""
+        cls._hessian(params, vehicle)
+
     def __init__(
         self, params: AllocationParams, vehicle: VehicleParams, fast_path: bool = True
     ) -> None:
@@ -84,10 +98,7 @@ class Allocator:
         self.f_max = float(vehicle.f_max_N)
         self.fast_path = fast_path
         Q_f = np.diag(np.asarray(params.Q_f, dtype=float))
-        R_f = float(params.R_f)
-        H = self.G.T @ Q_f @ self.G + R_f * np.eye(4)  # G^T Q_f G + R_f I
-        if np.linalg.eigvalsh(H).min() <= 0.0:
-            raise ValueError("allocation: G^T Q_f G + R_f I must be positive definite")
+        H = self._hessian(params, vehicle)  # G^T Q_f G + R_f I
         self._K_b = self.G.T @ Q_f  # b = G^T Q_f w; OSQP's q = -2 b
         self._K_unc = np.linalg.solve(H, self.G.T @ Q_f)  # u* = H^-1 G^T Q_f w
         self._H = H  # P / 2; the cost gradient / 2 is H u - G^T Q_f w

@@ -50,14 +50,25 @@ class NmpcOuterLoop:
     #: a change to any other section (the commander's) leaves it alone.
     PARAM_SECTIONS: tuple[str, ...] = ("vehicle", "nmpc", "allocation", "cascade")
 
+    @classmethod
+    def check(cls, params: FlightParams) -> None:
+        """ValueError if the controller cannot be built from ``params``: the checks its
+        constructor makes, without building anything (FlightParams.validate runs them,
+        so the parameter store refuses a set the controller could not be rebuilt with)."""
+        c = params.cascade
+        ratio = c.inner_rate_hz / c.nmpc_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("cascade: inner_rate_hz must be a multiple of nmpc_rate_hz")
+        Nmpc.check(params.nmpc)
+        Allocator.check(params.allocation, params.vehicle)
+
     def __init__(self, params: FlightParams, trajectory, name: str):
+        self.check(params)
         self.name = name
         self.params = params
         self.vehicle = params.vehicle
         c = params.cascade
         ratio = c.inner_rate_hz / c.nmpc_rate_hz
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(f"{name}: inner_rate_hz must be a multiple of nmpc_rate_hz")
         self.inner_dt = 1.0 / c.inner_rate_hz
         self.nmpc_every = round(ratio)
         self.nmpc = Nmpc(params.nmpc, params.vehicle)
@@ -264,6 +275,11 @@ class DcaCascade(NmpcOuterLoop):
     }
 
     PARAM_SECTIONS = NmpcOuterLoop.PARAM_SECTIONS + ("thrust_mrac", "rate_mrac")
+
+    @classmethod
+    def check(cls, params: FlightParams) -> None:
+        super().check(params)
+        RateMrac.check(params.rate_mrac, params.vehicle)
 
     def __init__(self, params: FlightParams, trajectory, name: str = "dca"):
         if name not in self.VARIANTS:

@@ -113,15 +113,20 @@ class L1Output:
 class L1Adaptation:
     """The L1 loop (L1-1)-(L1-3) on z = [v_W, omega_B], wrench-level compensation."""
 
+    @staticmethod
+    def check(params: L1Params) -> None:
+        """ValueError unless A_s is Hurwitz (the schema's bounds already say so)."""
+        if max(*params.A_s_v, *params.A_s_omega) >= 0.0:
+            raise ValueError("l1: A_s must be Hurwitz (every diagonal entry negative)")
+
     def __init__(self, params: L1Params, vehicle: VehicleParams) -> None:
+        self.check(params)
         self.params = params
         self.m = float(vehicle.mass_kg)
         self.J = vehicle.J_B.copy()
         self.J_inv = np.linalg.inv(self.J)
         self.g_W = np.array([0.0, 0.0, -float(vehicle.g_m_s2)])
         self.A_s = np.concatenate([params.A_s_v, params.A_s_omega]).astype(float)  # (6,)
-        if np.any(self.A_s >= 0.0):
-            raise ValueError("l1: A_s must be Hurwitz (every diagonal entry negative)")
         self.w_co = np.array([params.w_co_thrust, *params.w_co_torque], dtype=float)  # (4,)
         self.u_max = np.asarray(params.u_l1_max, dtype=float)
         self._dt = None
@@ -212,6 +217,11 @@ class L1Nmpc(NmpcOuterLoop):
     """The L1-adaptive NMPC baseline behind the Controller interface (same NMPC as DCA)."""
 
     PARAM_SECTIONS = NmpcOuterLoop.PARAM_SECTIONS + ("l1",)
+
+    @classmethod
+    def check(cls, params: FlightParams) -> None:
+        super().check(params)
+        L1Adaptation.check(params.l1)
 
     def __init__(self, params: FlightParams, trajectory, name: str = "l1"):
         super().__init__(params, trajectory, name)

@@ -349,12 +349,18 @@ class Nmpc:
     classical one-node shift. A call with the same t0 does not shift.
     """
 
-    def __init__(self, params: NmpcParams, vehicle: VehicleParams):
+    @staticmethod
+    def check(params: NmpcParams) -> None:
+        """ValueError if an NMPC cannot be built from ``params`` (the parameter store
+        refuses such a set through FlightParams.validate)."""
         if params.qp_solver not in QP_SOLVERS:
             raise ValueError(f"nmpc.qp_solver: unknown solver {params.qp_solver!r} "
                              f"(known: {', '.join(QP_SOLVERS)})")
         if params.R_T <= 0 or min(params.R_omega) <= 0:
             raise ValueError("nmpc: R_T and R_omega must be positive")
+
+    def __init__(self, params: NmpcParams, vehicle: VehicleParams):
+        self.check(params)
         self.params = params
         self.vehicle = vehicle
         self.N = N = params.nodes

@@ -182,7 +182,21 @@ class Nmrac:
     #: The parameter sections the controller is built from (as NmpcOuterLoop.PARAM_SECTIONS).
     PARAM_SECTIONS = ("vehicle", "nmrac", "allocation", "cascade")
 
+    @staticmethod
+    def check(params: FlightParams) -> None:
+        """ValueError if the controller cannot be built from ``params`` (its
+        constructor's checks; FlightParams.validate runs them)."""
+        v, p = params.vehicle, params.nmrac
+        J = v.J_B
+        theta_0 = np.array([J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[1, 2], J[0, 2], 0.0, 0.0])
+        if np.any(theta_0 < np.asarray(p.theta_min)) or np.any(theta_0 > np.asarray(p.theta_max)):
+            raise ValueError("nmrac: the nominal theta_0 lies outside [theta_min, theta_max]")
+        if not p.m_min_kg <= float(v.mass_kg) <= p.m_max_kg:
+            raise ValueError("nmrac: the nominal mass lies outside [m_min_kg, m_max_kg]")
+        Allocator.check(params.allocation, v)
+
     def __init__(self, params: FlightParams, trajectory, name: str = "nmrac"):
+        self.check(params)
         self.name = name
         self.params = params
         self.vehicle = v = params.vehicle
@@ -204,10 +218,6 @@ class Nmrac:
         self.L_v = np.asarray(p.L_v, dtype=float)
         J = v.J_B
         self.theta_0 = np.array([J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[1, 2], J[0, 2], 0.0, 0.0])
-        if np.any(self.theta_0 < self.theta_min) or np.any(self.theta_0 > self.theta_max):
-            raise ValueError("nmrac: the nominal theta_0 lies outside [theta_min, theta_max]")
-        if not p.m_min_kg <= self.m <= p.m_max_kg:
-            raise ValueError("nmrac: the nominal mass lies outside [m_min_kg, m_max_kg]")
         self.T_max = 4.0 * float(v.f_max_N)
         self.alloc = Allocator(params.allocation, v)
         # exact discretisation of (N-5) per axis: [eta_m, eta_m'] <- Ad [.] + Bd eta_d

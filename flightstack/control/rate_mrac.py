@@ -113,7 +113,15 @@ class RateMracOutput:
 class RateMrac:
     """Angular-rate MRAC of eqs. 18-24, e-modification towards the nominal gamma_0, bounded."""
 
+    @staticmethod
+    def check(params: RateMracParams, vehicle: VehicleParams) -> None:
+        """ValueError if the nominal gamma_0 of ``vehicle`` lies outside the bounds."""
+        g0 = gamma_of(vehicle.J_B)
+        if np.any(g0 < np.asarray(params.gamma_min)) or np.any(g0 > np.asarray(params.gamma_max)):
+            raise ValueError("rate_mrac: the nominal gamma_0 lies outside [gamma_min, gamma_max]")
+
     def __init__(self, params: RateMracParams, vehicle: VehicleParams) -> None:
+        self.check(params, vehicle)
         self.params = params
         self.K_omega = np.asarray(params.K_omega, dtype=float)  # diagonals, 1/s
         self.L_omega = np.asarray(params.L_omega, dtype=float)
@@ -130,8 +138,6 @@ class RateMrac:
         # gamma_0: the nominal vehicle, no CoM offset (deviation 1 above)
         self.gamma_0 = gamma_of(vehicle.J_B)
         self._gamma_0 = self.gamma_0.tolist()
-        if np.any(self.gamma_0 < self.gamma_min) or np.any(self.gamma_0 > self.gamma_max):
-            raise ValueError("rate_mrac: the nominal gamma_0 lies outside [gamma_min, gamma_max]")
         self.reset()
 
     def reset(self) -> None:

@@ -12,11 +12,21 @@ from .nmrac import Nmrac
 CONTROLLERS = ("dca", "l1", "nmrac", "nmpc", "nmpc+thrust", "nmpc+rate")
 
 
-def make_controller(name: str, params: FlightParams, trajectory) -> Controller:
+def controller_class(name: str) -> type:
     if name in DcaCascade.VARIANTS:
-        return DcaCascade(params, trajectory, name)
+        return DcaCascade
     if name == "l1":
-        return L1Nmpc(params, trajectory, name)
+        return L1Nmpc
     if name == "nmrac":
-        return Nmrac(params, trajectory, name)
+        return Nmrac
     raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}")
+
+
+def make_controller(name: str, params: FlightParams, trajectory) -> Controller:
+    return controller_class(name)(params, trajectory, name)
+
+
+def check_params(params: FlightParams) -> None:
+    """ValueError if the controller ``params.cascade.controller`` selects cannot be built
+    from ``params`` (its constructor's checks, nothing built: microseconds)."""
+    controller_class(CONTROLLERS[params.cascade.controller]).check(params)

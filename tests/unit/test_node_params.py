@@ -175,3 +175,39 @@ def test_each_controller_reads_only_the_sections_it_declares(name):
     assert seen & fields <= set(ctrl.PARAM_SECTIONS) <= fields, seen
     assert "commander" not in ctrl.PARAM_SECTIONS
     assert controller_inputs(ctrl, P0) == tuple(getattr(P0, s) for s in ctrl.PARAM_SECTIONS)
+
+
+@pytest.mark.parametrize("controller, sets, why", [
+    ("dca", [("NMPC_R_T", 0.0)], "R_T and R_omega must be positive"),
+    ("dca", [("ALLOC_Q_F0", 0.0)], "positive definite"),
+    ("dca", [("RM_GAMMA_MIN0", 0.05)], "gamma_0 lies outside"),
+    ("nmrac", [("VEH_MASS", 6.0)], "nominal mass lies outside"),
+    ("dca", [("NR_M_MAX", 1.0), ("CASC_CONTROLLER", 2)], "nominal mass lies outside"),
+])
+def test_a_set_the_controller_could_not_be_built_with_is_refused(controller, sets, why):
+    """Accepted before, these made the next sample's rebuild raise and the flight stack
+    process die (on the ground). Now the store refuses them with the reason; the node
+    flies on with its controller."""
+    v = Vehicle(controller)
+    v.sample(2)
+    *before, (name, value) = sets
+    for n, x in before:
+        assert v.set(n, x)[0]
+    v.sample()
+    ctrl = v.node.controller
+    ok, reason = v.set(name, value)
+    assert not ok and reason.startswith(name) and why in reason, reason
+    v.sample(3)
+    assert v.node.controller is ctrl
+
+
+def test_a_parameter_file_the_controller_cannot_be_built_from_is_refused_at_load(tmp_path):
+    from flightstack.params import DEFAULT_PARAMS
+    from protocols.schema import ConfigError
+
+    text = DEFAULT_PARAMS.read_text().replace("Q_f = [1.0, 100.0, 100.0, 10.0]",
+                                              "Q_f = [0.0, 100.0, 100.0, 10.0]")
+    bad = tmp_path / "params.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match="positive definite"):
+        load_params(bad)
