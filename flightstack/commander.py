@@ -237,6 +237,11 @@ def _finite(x) -> bool:
     return bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
 
 
+def _has_inf(x) -> bool:
+    """Any ±inf in x? (NaN means "unset" in the requests; inf never does.)"""
+    return bool(np.any(np.isinf(np.asarray(x, dtype=float))))
+
+
 def _fmt(x) -> str:
     return "[" + ", ".join(f"{v:.2f}" for v in np.asarray(x, dtype=float)) + "]"
 
@@ -302,6 +307,10 @@ class Commander:
             if not isinstance(it, MissionItem) or it.command not in MISSION_COMMANDS:
                 return CommandResult(DENIED, f"Mission refused: item {k} ({it!r:.40}) is not "
                                              "a supported mission item")
+            if _has_inf(it.params) or (it.p_W is not None and _has_inf(it.p_W)):
+                # NaN in p_W is "the current coordinate" (_mis_point); inf is no coordinate
+                return CommandResult(DENIED, f"Mission refused: item {k} has an infinite "
+                                             "value")
         with self._lock:
             if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
                 self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
@@ -908,9 +917,12 @@ class Commander:
 
     def offboard_setpoint(self, t: float, p_W, v_W=None, yaw: float = 0.0) -> None:
         """An offboard setpoint at time t (the commander's time base): position p_W and/or
-        velocity v_W (None or NaN: not given; at least one), yaw (NaN: keep)."""
+        velocity v_W (None or NaN: not given; at least one), yaw (NaN: keep); a ±inf anywhere:
+        dropped (inf is not "not given")."""
         p = None if p_W is None else np.asarray(p_W, dtype=float).reshape(3)
         v = None if v_W is None else np.asarray(v_W, dtype=float).reshape(3)
+        if any(x is not None and _has_inf(x) for x in (p, v, yaw)):
+            return  # NaN is "not given"; an inf is no setpoint: dropped
         p = None if p is None or not _finite(p) else p.copy()
         v = None if v is None or not _finite(v) else v.copy()
         if p is None and v is None:

@@ -54,6 +54,10 @@ the same ``command`` to the sender, on the link it came in on):
   cast of NaN) or 0x7ff80000 in COMMAND_INT x/y) reach the commander as NaN
   in the ENU point: it keeps the current coordinate (or orbit centre), as
   PX4 does. Latitude without longitude (or the reverse) is DENIED.
+* Infinite parameters (issue 15): MAVLink gives "unset / default" to NaN only
+  (and to INT32_MAX in the INT forms). An action command with a ±inf float
+  parameter (COMMAND_LONG param1..7, COMMAND_INT param1..4 and z) is DENIED
+  with the parameter named in the STATUSTEXT, never read as "unset".
 * Positions: COMMAND_LONG and COMMAND_INT in any GLOBAL frame carry lat/lon
   (deg, 1e7 deg) and an altitude **AMSL** in param7/z. That is what PX4 reads
   whatever the frame says, and what clients send: MAVSDK's ``do_orbit``
@@ -162,7 +166,12 @@ UNSUPPORTED_FRAME; NaN or out-of-range params INVALID_PARAMn (latitude
 INVALID_PARAM5_X, longitude INVALID_PARAM6_Y, altitude NaN, below home or more
 than :data:`MISSION_ALT_MAX_M` above it INVALID_PARAM7), a point more than
 :data:`MISSION_DIST_MAX_M` from home INVALID. Latitude and longitude both 0 (or
-NaN / INT32_MAX) mean "the current position" (NaN in the ENU point). The
+both NaN / INT32_MAX) mean "the current position" (NaN in the ENU point); one
+set and the other unset is INVALID_PARAM5_X / 6_Y (the unset one). A ±inf in
+any field (param1..4 INVALID_PARAMn, the legacy MISSION_ITEM's float x / y
+INVALID_PARAM5_X / 6_Y, z INVALID_PARAM7) is refused in every item: inf is not
+"unset" (issue 15). The legacy float latitude / longitude is range-checked as
+sent, before it is scaled to 1e7 deg (a clamp to INT32_MAX would read as unset). The
 accepted items go to ``commander.set_mission`` as
 :class:`flightstack.commander.MissionItem` (ENU points around ``home``, via
 :mod:`protocols.frames`); a refusal there is MISSION_ACK ERROR. Progress
@@ -376,6 +385,12 @@ GPS_V_ACC_MM = 800
 GPS_VEL_ACC_MM_S = 200
 
 _I16 = 32767
+#: MISSION_ACK for an invalid param1..4 of a mission item
+_INVALID_PARAM_N = (M.MAV_MISSION_INVALID_PARAM1, M.MAV_MISSION_INVALID_PARAM2,
+                    M.MAV_MISSION_INVALID_PARAM3, M.MAV_MISSION_INVALID_PARAM4)
+#: names of _Cmd.p, for the reasons (COMMAND_INT x / y are int32: never infinite)
+_LONG_PARAM_NAMES = tuple(f"param{k}" for k in range(1, 8))
+_INT_PARAM_NAMES = ("param1", "param2", "param3", "param4", "x", "y", "z")
 _I32_UNSET = (2**31 - 1, -(2**31), 0x7FF80000)  # INT32_MAX, INT32_MIN (NaN cast), NaN bits
 _GLOBAL_FRAMES = {
     M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT,
@@ -434,6 +449,17 @@ def _i32(x: float) -> int:
 
 def _finite(*xs: float) -> bool:
     return all(math.isfinite(x) for x in xs)
+
+
+def _infinite_param(cmd: _Cmd) -> str | None:
+    """The name of the first ±inf parameter of ``cmd``, or None. NaN means "unset" in
+    MAVLink (as INT32_MAX does in COMMAND_INT x / y); inf means nothing, so it is refused,
+    never read as unset."""
+    names = _INT_PARAM_NAMES if cmd.msg_id == M.MAVLINK_MSG_ID_COMMAND_INT else _LONG_PARAM_NAMES
+    for name, v in zip(names, cmd.p, strict=True):
+        if math.isinf(v):
+            return name
+    return None
 
 
 def _euler_ned_frd(q) -> tuple[float, float, float]:
@@ -522,6 +548,7 @@ class _WireItem:
     x: int
     y: int
     z: float
+    xy_deg: tuple | None = None  # the legacy MISSION_ITEM's x, y as sent (float deg), else None
 
 
 @dataclass
@@ -1341,13 +1368,14 @@ class GcsLinks:
     @staticmethod
     def _wire_item(msg) -> _WireItem:
         params = (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4))
+        xy_deg = None
         if msg.get_msgId() == M.MAVLINK_MSG_ID_MISSION_ITEM_INT:
             x, y = int(msg.x), int(msg.y)
-        else:  # legacy float degrees
-            x, y = (_I32_UNSET[0] if not math.isfinite(v) else _i32(v * 1e7)
-                    for v in (float(msg.x), float(msg.y)))
+        else:  # legacy float degrees: NaN -> INT32_MAX (unset); inf and range: _check_item
+            xy_deg = (float(msg.x), float(msg.y))
+            x, y = (_I32_UNSET[0] if not math.isfinite(v) else _i32(v * 1e7) for v in xy_deg)
         return _WireItem(int(msg.seq), int(msg.frame), int(msg.command), int(msg.autocontinue),
-                         params, x, y, float(msg.z))
+                         params, x, y, float(msg.z), xy_deg)
 
     def _latlon(self, w: _WireItem) -> tuple[float, float]:
         """Degrees; NaN for "the current position" (0/0, INT32_MAX, ...)."""
@@ -1372,6 +1400,17 @@ class GcsLinks:
             frames_ok = frames_ok | {M.MAV_FRAME_MISSION}
         if w.frame not in frames_ok:
             return M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {w.frame} is not supported"
+        # ±inf anywhere: refused (NaN may mean "unset" or "default"; inf never does)
+        for k, v in enumerate(w.params):
+            if math.isinf(v):
+                return _INVALID_PARAM_N[k], f"param{k + 1} is {v:g}"
+        if w.xy_deg is not None:  # legacy MISSION_ITEM: float degrees as sent
+            if math.isinf(w.xy_deg[0]):
+                return M.MAV_MISSION_INVALID_PARAM5_X, f"latitude {w.xy_deg[0]:g}"
+            if math.isinf(w.xy_deg[1]):
+                return M.MAV_MISSION_INVALID_PARAM6_Y, f"longitude {w.xy_deg[1]:g}"
+        if math.isinf(w.z):
+            return M.MAV_MISSION_INVALID_PARAM7, f"altitude {w.z:g}"
         cp = self.params.current().commander
         if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
             if not math.isfinite(p1) or int(p1) != p1 or int(p1) not in (0, 1):
@@ -1397,6 +1436,18 @@ class GcsLinks:
             if not (math.isfinite(p3) and 1.0 <= abs(p3) <= cp.mc_orbit_rad_max):
                 return M.MAV_MISSION_INVALID_PARAM3, (
                     f"radius {p3:g} m: |r| outside [1, MC_ORBIT_RAD_MAX {cp.mc_orbit_rad_max:g}]")
+        if w.xy_deg is not None:
+            # legacy: the range as sent (scaled to 1e7 deg it clamps at INT32_MIN / INT32_MAX,
+            # which would read as unset)
+            lat, lon = w.xy_deg
+            if abs(lat) > 90.0:  # False for NaN (unset)
+                return M.MAV_MISSION_INVALID_PARAM5_X, f"latitude {lat:g}"
+            if abs(lon) > 180.0:
+                return M.MAV_MISSION_INVALID_PARAM6_Y, f"longitude {lon:g}"
+        unset_x, unset_y = w.x in _I32_UNSET, w.y in _I32_UNSET
+        if unset_x != unset_y:  # one coordinate of a point is not "the current position"
+            return ((M.MAV_MISSION_INVALID_PARAM5_X if unset_x else M.MAV_MISSION_INVALID_PARAM6_Y),
+                    "latitude and longitude must both be set or both unset")
         lat, lon = self._latlon(w)
         if math.isfinite(lat):
             if not -90.0 <= lat <= 90.0:
@@ -1594,12 +1645,12 @@ class GcsLinks:
         v = None if (mask & _IGNORE_VEL) == _IGNORE_VEL else frames.ned_to_enu(
             [0.0 if mask & 8 else msg.vx, 0.0 if mask & 16 else msg.vy,
              0.0 if mask & 32 else msg.vz])
-        yaw = None if mask & _IGNORE_YAW or not math.isfinite(msg.yaw) else _yaw_ned_to_enu(
-            msg.yaw)
-        for arr in (p, v):
+        yaw_unset = mask & _IGNORE_YAW or math.isnan(msg.yaw)  # NaN: keep the yaw
+        for arr in (p, v, None if yaw_unset else [msg.yaw]):  # inf: dropped, not "unset"
             if arr is not None and not all(math.isfinite(x) for x in arr):
                 self.counters["setpoints_dropped"] += 1
                 return
+        yaw = None if yaw_unset else _yaw_ned_to_enu(msg.yaw)
         self.counters["setpoints"] += 1
         self.commander.offboard_setpoint(self._vehicle_time(), p, v, yaw)
 
@@ -1649,8 +1700,11 @@ class GcsLinks:
                 return
             self._last_action = None  # this one supersedes it, whatever its result
         handler = self._commands.get(cmd.command)
+        inf_name = _infinite_param(cmd) if action else None
         if handler is None:
             result, text = UNSUPPORTED, ""
+        elif inf_name is not None:  # never "unset" (only NaN is): refused, nothing called
+            result, text = DENIED, f"Command {cmd.command} denied: {inf_name} is infinite"
         else:
             try:
                 result, text = _result(handler(link, cmd))
@@ -1729,7 +1783,7 @@ class GcsLinks:
 
     def _cmd_takeoff(self, link, cmd):
         z = cmd.p[6]
-        if not math.isfinite(z):
+        if math.isnan(z):  # unset (MAVSDK): MIS_TAKEOFF_ALT; inf was refused in _on_command
             return self.commander.takeoff(None)
         if cmd.frame is not None and cmd.frame not in _GLOBAL_FRAMES:
             return _R(DENIED, f"takeoff: MAV_FRAME {cmd.frame} is not supported")
@@ -1753,8 +1807,8 @@ class GcsLinks:
                               "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) are supported")
         if not math.isfinite(main) or main != int(main) or main < 0:
             return _R(DENIED, f"set mode: invalid main mode {main}")
-        sub = 0.0 if not math.isfinite(sub) else sub
-        if sub != int(sub) or sub < 0:
+        sub = 0.0 if math.isnan(sub) else sub  # unset: the main mode's default sub mode
+        if not math.isfinite(sub) or sub != int(sub) or sub < 0:
             return _R(DENIED, f"set mode: invalid sub mode {sub}")
         return self.commander.set_mode(int(main), int(sub))
 
@@ -1788,7 +1842,8 @@ class GcsLinks:
         target, why = self._target_W(cmd)
         if target is None:
             return _R(DENIED, f"Reposition denied: {why}")
-        spd = float(speed) if math.isfinite(speed) and speed > 0.0 else None
+        # NaN (unset) or <= 0 (-1: "no change"): the cruise speed; inf: refused before
+        spd = None if math.isnan(speed) or speed <= 0.0 else float(speed)
         return self.commander.reposition(target, spd)
 
     def _reply_message(self, link, msg_id: int, cmd: _Cmd):

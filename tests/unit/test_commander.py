@@ -286,6 +286,28 @@ def test_mode_refusals():
     assert cmd.snapshot().mode_name == "POSCTL"
 
 
+def test_infinite_values_are_refused_not_read_as_unset():
+    """NaN means "unset" in the commander's requests; ±inf is refused (issue 15)."""
+    cmd, veh = _flying()
+    inf, nan = math.inf, math.nan
+    item = cm.MissionItem(0, cm.CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, nan), np.array([inf, 0, 2]))
+    r = cmd.set_mission([item])
+    assert r.result == DENIED and "infinite" in r.text
+    r = cmd.set_mission([dataclasses.replace(item, p_W=np.array([nan, nan, 2.0]),
+                                             params=(inf, 0.0, 0.0, 0.0))])
+    assert r.result == DENIED and cmd.mission_progress().count == 0
+    assert cmd.set_mission([dataclasses.replace(item, p_W=np.array([nan, nan, 3.0]))]).accepted
+    assert cmd.reposition([nan, -inf, 2.0]).result == DENIED
+    assert cmd.orbit([inf, 0.0, 2.0], 2.0, 1.0).result == DENIED
+    assert cmd.takeoff(inf).result == DENIED
+    assert cmd.snapshot().mode_name == "AUTO.LOITER"
+    # an offboard setpoint with an inf is dropped, not taken as "velocity only" / "keep yaw"
+    for p, v, yaw in (([inf, 0.0, 2.0], [0.5, 0.0, 0.0], 0.0), (None, [0.5, -inf, 0.0], 0.0),
+                      ([0.0, 0.0, 2.0], None, inf)):
+        cmd.offboard_setpoint(veh.t, p, v, yaw)
+        assert not cmd.snapshot().offboard_stream, (p, v, yaw)
+
+
 def test_offboard_follows_setpoints_and_falls_back_to_hold():
     cmd, veh = _flying()
     cmd.offboard_setpoint(veh.t, [0.0, 0.0, 2.0], yaw=0.0)

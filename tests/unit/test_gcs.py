@@ -392,6 +392,63 @@ def test_orbit_and_reposition_positions(rig):
         M.MAV_RESULT_DENIED
 
 
+def test_infinite_params_are_denied_not_read_as_unset(rig):
+    """Issue 15: NaN means "unset" (the current position, the default altitude, speed or
+    sub mode); ±inf means nothing: DENIED with the parameter named, the commander not
+    called, for COMMAND_LONG and COMMAND_INT (whose x / y are int32: z and params)."""
+    c, D, INF = rig.gcs, M.MAV_RESULT_DENIED, math.inf
+    lat, lon, _ = frames.local_to_geodetic([3.0, 10.0, 0.0], HOME)
+    longs = [
+        (M.MAV_CMD_DO_REPOSITION, (NAN, 1.0, NAN, NAN, INF, lon, 494.0), "param5"),
+        (M.MAV_CMD_DO_REPOSITION, (NAN, 1.0, NAN, NAN, lat, -INF, 494.0), "param6"),
+        (M.MAV_CMD_DO_REPOSITION, (NAN, 1.0, NAN, NAN, NAN, NAN, INF), "param7"),
+        (M.MAV_CMD_DO_REPOSITION, (INF, 1.0, NAN, NAN, lat, lon, 494.0), "param1"),  # speed
+        (M.MAV_CMD_DO_REPOSITION, (NAN, 1.0, NAN, -INF, lat, lon, 494.0), "param4"),  # yaw
+        (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, NAN, NAN, INF), "param7"),
+        (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, NAN, INF, NAN, NAN), "param5"),
+        (M.MAV_CMD_DO_ORBIT, (2.0, 1.0, 0, NAN, -INF, lon, 490.0), "param5"),
+        (M.MAV_CMD_DO_ORBIT, (2.0, 1.0, INF, NAN, NAN, NAN, NAN), "param3"),
+        (M.MAV_CMD_DO_SET_MODE, (1, 4, INF), "param3"),  # NaN sub mode: the default
+        (M.MAV_CMD_DO_CHANGE_SPEED, (INF, 2.0, -1), "param1"),
+        (M.MAV_CMD_COMPONENT_ARM_DISARM, (1, INF), "param2"),
+    ]
+    for cmd_id, params, name in longs:
+        drain(c)
+        ack = command(c, cmd_id, *params)
+        assert ack is not None and ack.result == D, (cmd_id, params)
+        txt = recv(c, "STATUSTEXT", 1.0, lambda m, n=name: f"{n} is infinite" in m.text)
+        assert txt is not None, (cmd_id, name)
+    ints = [
+        dict(cmd=M.MAV_CMD_DO_REPOSITION, z=INF), dict(cmd=M.MAV_CMD_DO_REPOSITION, p1=-INF),
+        dict(cmd=M.MAV_CMD_DO_ORBIT, p1=2.0, p2=1.0, z=-INF),
+        dict(cmd=M.MAV_CMD_NAV_TAKEOFF, z=INF),
+    ]
+    for kw in ints:
+        kw = dict(kw)
+        ack = command_int(c, kw.pop("cmd"), M.MAV_FRAME_GLOBAL, x=round(lat * 1e7),
+                          y=round(lon * 1e7), **{"z": 494.0, **kw})
+        assert ack is not None and ack.result == D, kw
+    called = {c[0] for c in rig.cmdr.calls}
+    assert not called & {"reposition", "takeoff", "orbit", "set_mode", "change_speed", "arm"}
+    # NaN still means unset: the sub mode, the takeoff altitude
+    assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 4, NAN).result == M.MAV_RESULT_ACCEPTED
+    assert _last(rig, "set_mode")[1] == (4, 0)
+    assert command(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN).result == 0
+    assert _last(rig, "takeoff")[1] == (None,)
+    # an offboard setpoint with an infinite yaw is dropped (NaN: keep the yaw)
+    n = rig.links.counters["setpoints_dropped"]
+    for yaw in (INF, NAN):
+        rig.api.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED,
+                                                       0b100111111000, 1.0, 2.0, -3.0, 0, 0,
+                                                       0, 0, 0, 0, yaw, 0)
+    end = time.monotonic() + 2.0
+    while len(rig.cmdr.calls_of("offboard_setpoint")) < 1 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert rig.links.counters["setpoints_dropped"] == n + 1
+    sp = rig.cmdr.calls_of("offboard_setpoint")
+    assert len(sp) == 1 and sp[0][1][3] is None  # the NaN one: yaw kept
+
+
 def test_commands_for_another_system_or_component_are_ignored(rig):
     n = len(rig.cmdr.calls)
     assert command(rig.gcs, M.MAV_CMD_NAV_LAND, target=(7, 1), timeout=0.4) is None

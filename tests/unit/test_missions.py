@@ -242,6 +242,55 @@ def test_refusals_leave_the_stored_mission_unchanged(rig):
     assert_stored(c, ccw)
 
 
+def test_infinite_values_are_refused_not_read_as_the_current_position(rig):
+    """Issue 15: a ±inf latitude / longitude (legacy float MISSION_ITEM) used to be stored
+    as "here", like NaN; so did a legacy latitude beyond the int32 range of 1e7 deg (it
+    clamped to INT32_MAX). Now: the fitting MISSION_ACK, the stored mission unchanged."""
+    c, good = rig.gcs, five_items()
+    assert upload(c, good).type == M.MAV_MISSION_ACCEPTED
+    n_given = len(rig.cmdr.given)
+    cx, cy = good[2]["x"], good[2]["y"]
+    INF = math.inf
+    X, Y, Z = (M.MAV_MISSION_INVALID_PARAM5_X, M.MAV_MISSION_INVALID_PARAM6_Y,
+               M.MAV_MISSION_INVALID_PARAM7)
+    wp = M.MAV_CMD_NAV_WAYPOINT
+    legacy = [  # x, y in 1e7 deg (the helper scales them to float degrees)
+        (item(1, wp, x=INF, y=cy, z=2.0), X), (item(1, wp, x=-INF, y=cy, z=2.0), X),
+        (item(1, wp, x=cx, y=INF, z=2.0), Y), (item(1, wp, x=INF, y=INF, z=2.0), X),
+        (item(1, M.MAV_CMD_NAV_LAND, x=cx, y=-INF), Y),
+        (item(1, wp, x=500 * 10**7, y=cy, z=2.0), X), (item(1, wp, x=-500 * 10**7, y=cy,
+                                                             z=2.0), X),
+        (item(1, wp, x=cx, y=400 * 10**7, z=2.0), Y),
+        (item(1, wp, x=cx, y=cy, z=INF), Z),
+    ]
+    for it, want in legacy:
+        ack = upload(c, [good[0], it], legacy=True)
+        assert ack is not None and ack.type == want, (it, ack, want)
+        assert_stored(c, good)
+    ints = [
+        (item(1, M.MAV_CMD_NAV_LAND, x=cx, y=cy, z=INF), Z),  # a LAND ignores z, not inf
+        (item(1, wp, p=(0, INF, 0, NAN), x=cx, y=cy, z=2.0), M.MAV_MISSION_INVALID_PARAM2),
+        (item(1, wp, p=(0, 0, 0, -INF), x=cx, y=cy, z=2.0), M.MAV_MISSION_INVALID_PARAM4),
+        (item(1, M.MAV_CMD_NAV_LOITER_TIME, p=(1, 0, INF, 0), z=2.0),
+         M.MAV_MISSION_INVALID_PARAM3),
+        (item(1, M.MAV_CMD_DO_CHANGE_SPEED, MIS, (1, 1.5, -1, INF)),
+         M.MAV_MISSION_INVALID_PARAM4),
+        (item(1, M.MAV_CMD_DO_CHANGE_SPEED, MIS, (1, 1.5, -1, 0), z=-INF), Z),
+        # one coordinate unset, the other set: not "the current position"
+        (item(1, wp, x=cx, y=2**31 - 1, z=2.0), Y), (item(1, wp, x=-(2**31), y=cy, z=2.0), X),
+    ]
+    for it, want in ints:
+        _refused(c, [good[0], it], want, good)
+    assert len(rig.cmdr.given) == n_given  # none reached the commander
+    # NaN (legacy) and INT32_MAX (int) still mean "the current position"
+    here = [good[0], item(1, wp, x=2**31 - 1, y=2**31 - 1, z=2.0)]
+    assert upload(c, here).type == M.MAV_MISSION_ACCEPTED
+    assert np.isnan(rig.cmdr.given[-1][1].p_W[:2]).all()
+    here_legacy = [good[0], item(1, wp, x=NAN, y=NAN, z=2.0)]
+    assert upload(c, here_legacy, legacy=True).type == M.MAV_MISSION_ACCEPTED
+    assert np.isnan(rig.cmdr.given[-1][1].p_W[:2]).all()
+
+
 def test_out_of_order_item_is_refused_and_the_expected_one_requested_again(rig):
     c, good = rig.gcs, five_items()
     assert upload(c, good).type == M.MAV_MISSION_ACCEPTED
