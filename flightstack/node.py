@@ -87,9 +87,44 @@ class NodeStats:
     status_published: int = 0
     connect_attempts: int = 0
     sim_losses: int = 0  # simulator links lost (and, with reconnect, waited out)
+    rebuilds: int = 0  # controllers rebuilt after a parameter change (on the ground)
+    rebuild_s_max: float = 0.0  # longest build, off the step thread (an NMPC compile)
+    arm_wait_s_max: float = 0.0  # longest wait at arming for a build still running
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
+
+
+class ControllerBuild:
+    """A controller built off the step thread, for the step thread to swap in.
+
+    A build can take long: an NMPC whose parameters are new compiles its C library
+    (gcc, ~0.4 s on an idle 2-core machine, seconds on a busy one); done on the step
+    thread it held the simulator's answer that long. The thread only constructs the
+    controller; everything that runs the NMPC's library (its state is static, one per
+    file, shared with the controller flying now) is left to the step thread.
+    """
+
+    def __init__(self, name: str, params: FlightParams, trajectory):
+        self.name = name
+        self.params = params
+        self.controller = None
+        self.error: Exception | None = None
+        self.build_s = 0.0
+        self.done = threading.Event()
+        self._t0 = time.perf_counter()
+        self._thread = threading.Thread(target=self._run, args=(trajectory,),
+                                        name="controller-build", daemon=True)
+        self._thread.start()
+
+    def _run(self, trajectory) -> None:
+        try:
+            self.controller = make_controller(self.name, self.params, trajectory)
+        except Exception as exc:  # noqa: BLE001 - reported by the step thread
+            self.error = exc
+        finally:
+            self.build_s = time.perf_counter() - self._t0
+            self.done.set()
 
 
 def controller_inputs(controller, params) -> tuple:
@@ -126,6 +161,8 @@ class FlightNode:
         self.commander = commander
         self.param_store = None
         self._params_version = 0
+        self._params_dirty = False  # the controller's sections differ from the store's
+        self._build: ControllerBuild | None = None
         self._was_armed = False
         self._latest: TelemetrySample | None = None  # for telemetry (read by the GCS thread)
         self.sysid = sysid
@@ -207,10 +244,15 @@ class FlightNode:
         t0 = time.perf_counter()
         armed = self.armed
         if self.commander is not None:
-            if self.param_store is not None and self.param_store.version != self._params_version:
-                self._apply_params()
+            store = self.param_store
+            if store is not None and (store.version != self._params_version
+                                      or self._build is not None or self._params_dirty):
+                self._apply_params(t)
             out = self.commander.update(t, meas)
             armed = out.armed
+            if armed and not self._was_armed and (self._build is not None
+                                                   or self._params_dirty):
+                self._settle_params(t)  # this flight flies the parameters set before it
             if out.trajectory_changed:
                 self.controller.set_trajectory(out.trajectory)
             if armed and not self._was_armed:  # fresh adaptive states for this flight
@@ -333,6 +375,8 @@ class FlightNode:
                 if self.commander is not None:
                     self.commander.report(6, "Simulator link regained")
         finally:
+            if self._build is not None:  # let a compile finish (its scratch files)
+                self._build.done.wait(10.0)
             if self._pub is not None:
                 self._pub.flush()
                 self._pub.publisher.undeclare()
@@ -340,9 +384,11 @@ class FlightNode:
                 session.close()
 
     def attach_param_store(self, store) -> None:
-        """Parameters set over MAVLink: controller ones only while disarmed (guard), and
-        the controller is rebuilt with them at the next sample. The commander's reach
-        the commander through the ground-station links' ``on_params``, not here."""
+        """Parameters set over MAVLink: controller ones only while disarmed (guard); the
+        controller is rebuilt with them off the step thread (:class:`ControllerBuild`)
+        and swapped in at the first sample after the build, still on the ground; arming
+        waits for a build still running. The commander's parameters reach the commander
+        through the ground-station links' ``on_params``, not here."""
         self.param_store = store
         self._params_version = store.version
 
@@ -353,22 +399,64 @@ class FlightNode:
 
         store.guard = guard
 
-    def _apply_params(self) -> None:
-        """Rebuild the controller if a parameter it is built from changed (only those
-        sections: a commander parameter must not throw away k_t, the Rate MRAC's
-        estimates and the NMPC's warm start)."""
-        params = self.param_store.current()
-        self._params_version = self.param_store.version
-        self.params = params
-        if controller_inputs(self.controller, params) == self._built_from:
+    def _apply_params(self, t: float | None = None) -> None:
+        """Take a parameter change, once per accepted set: the controller is rebuilt
+        only if a section it is built from changed (a commander parameter must not
+        throw away k_t, the Rate MRAC's estimates and the NMPC's warm start), and only
+        on the ground; the build runs off the step thread and is swapped in here."""
+        t = self._last_t if t is None else t
+        store = self.param_store
+        if store.version != self._params_version:
+            self._params_version = store.version
+            self.params = store.current()
+            self._params_dirty = controller_inputs(self.controller, self.params) \
+                != self._built_from
+        b = self._build
+        if b is not None:
+            if not b.done.is_set():
+                return
+            self._build = None
+            self._install(b, t)
+        if self._params_dirty and self._build is None and not self._was_armed:
+            name = CONTROLLERS[self.params.cascade.controller]
+            self._build = ControllerBuild(name, self.params, self.controller.trajectory)
+
+    def _install(self, b: ControllerBuild, t: float) -> None:
+        self.stats.rebuild_s_max = max(self.stats.rebuild_s_max, b.build_s)
+        if b.error is not None:
+            self._params_dirty = False  # until the next accepted set
+            log.error("parameters not applied: controller %s not built (%s)", b.name, b.error)
+            if self.commander is not None:
+                self.commander.report(3, f"Parameters not applied: {b.error}"[:200])
             return
-        trajectory = self.controller.trajectory
-        name = CONTROLLERS[params.cascade.controller]
-        self.controller = make_controller(name, params, trajectory)
-        self.controller.prepare(self._last_t)
-        self._built_from = controller_inputs(self.controller, params)
-        self.f_max = params.vehicle.f_max_N  # the command's normalisation (HIL)
-        log.info("parameters applied: controller %s rebuilt", self.controller.name)
+        new = b.controller
+        if controller_inputs(new, b.params) != controller_inputs(new, self.params):
+            return  # changed again while it was built: _params_dirty stays, built anew
+        new.set_trajectory(self.controller.trajectory)
+        new.prepare(t)  # the NMPC library's state is per file: on the step thread
+        self.controller = new
+        self._built_from = controller_inputs(new, self.params)
+        self._params_dirty = False
+        self.f_max = self.params.vehicle.f_max_N  # the command's normalisation (HIL)
+        self.stats.rebuilds += 1
+        log.info("parameters applied: controller %s rebuilt (built in %.3f s off the "
+                 "step thread)", new.name, b.build_s)
+
+    def _settle_params(self, t: float) -> None:
+        """At arming: wait for the builds the parameters set before it need."""
+        t0 = time.perf_counter()
+        while True:
+            if self._build is not None:
+                self._build.done.wait()
+            elif not self._params_dirty:
+                break
+            self._apply_params(t)  # installs it, or starts the build still needed
+            if self._build is None and self._params_dirty:
+                break  # no build could start (not on the ground): never spin
+        waited = time.perf_counter() - t0
+        self.stats.arm_wait_s_max = max(self.stats.arm_wait_s_max, waited)
+        if waited > self.inner_period_s:
+            log.info("arming waited %.3f s for the controller build", waited)
 
     def latest(self) -> TelemetrySample | None:
         """The newest sample (telemetry source for the ground-station links)."""

@@ -60,6 +60,13 @@ class Vehicle:
         self.sample(5)
         assert self.node._was_armed
 
+    def rebuilt(self):
+        """The next sample after the build running off the step thread (if any) is done."""
+        b = self.node._build
+        if b is not None:
+            assert b.done.wait(60)
+        self.sample()
+
     def set(self, name, value):
         """A PARAM_SET as the ground-station links apply it (gcs.py: store, on_params)."""
         ok, _old, why = self.store.set(name, value)
@@ -129,6 +136,7 @@ def test_controller_parameters_are_refused_in_flight_and_rebuild_on_the_ground(c
         # one of its own, on the ground: rebuilt with it
         assert v.set("TM_GAMMA_T", 0.6)[0]
         v.sample()
+        v.rebuilt()
         assert v.node.controller is not ctrl
         assert v.node.controller.thrust.Gamma_t == pytest.approx(0.6)
         assert caplog.text.count("controller dca rebuilt") == 1
@@ -148,6 +156,7 @@ def test_the_vehicle_limits_reach_the_command_normalisation():
     v.sample(2)
     assert v.set("VEH_F_MAX", 20.0)[0]
     v.sample()
+    v.rebuilt()
     assert v.node.f_max == 20.0 and v.node.controller.alloc.f_max == 20.0
 
 
@@ -194,6 +203,7 @@ def test_a_set_the_controller_could_not_be_built_with_is_refused(controller, set
     for n, x in before:
         assert v.set(n, x)[0]
     v.sample()
+    v.rebuilt()
     ctrl = v.node.controller
     ok, reason = v.set(name, value)
     assert not ok and reason.startswith(name) and why in reason, reason
@@ -211,3 +221,96 @@ def test_a_parameter_file_the_controller_cannot_be_built_from_is_refused_at_load
     bad.write_text(text)
     with pytest.raises(ConfigError, match="positive definite"):
         load_params(bad)
+
+
+# --- the rebuild off the step thread ---------------------------------------------------
+
+
+@pytest.fixture
+def slow_build(monkeypatch):
+    """make_controller as an NMPC compile makes it: 0.3 s, the GIL released (gcc)."""
+    import time
+
+    from flightstack import node as node_mod
+
+    real = node_mod.make_controller
+
+    def slow(*a, **kw):
+        time.sleep(0.3)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(node_mod, "make_controller", slow)
+
+
+def _timed_samples(v, n):
+    import time
+
+    worst = 0.0
+    for _ in range(n):
+        t0 = time.perf_counter()
+        v.sample()
+        worst = max(worst, time.perf_counter() - t0)
+    return worst
+
+
+def test_a_slow_rebuild_does_not_hold_the_step(slow_build, caplog):
+    """An NMPC whose parameters are new compiles its library (~0.4 s here, seconds on a
+    busy machine): on the step thread that held the simulator's answer as long."""
+    v = Vehicle()
+    v.sample(3)
+    ctrl = v.node.controller
+    assert v.set("NMPC_Q_P0", 201.0)[0]
+    with caplog.at_level(logging.INFO, logger="flightstack"):
+        worst = _timed_samples(v, 20)  # the build runs meanwhile; the old one answers
+        assert v.node.controller is ctrl and v.node._build is not None
+        assert worst < 0.1, worst
+        v.rebuilt()
+    assert v.node.controller is not ctrl
+    assert v.node.controller.nmpc.params.Q_p[0] == 201.0
+    assert v.node.stats.rebuilds == 1 and v.node.stats.rebuild_s_max >= 0.3
+    assert v.node.stats.step_s_max < 0.1
+    assert "controller dca rebuilt" in caplog.text
+
+
+def test_arming_waits_for_the_build_of_the_parameters_set_before_it(slow_build):
+    v = Vehicle()
+    v.sample(3)
+    assert v.set("TM_GAMMA_T", 0.6)[0]
+    v.sample()  # the build starts
+    assert v.commander.arm(True).result == 0
+    v.sample()  # the first armed sample flies the new gains
+    assert v.node.controller.thrust.Gamma_t == 0.6 and v.node._build is None
+    assert v.node.stats.arm_wait_s_max > 0.1
+
+
+def test_the_newest_parameters_win_over_a_build_overtaken(slow_build):
+    v = Vehicle()
+    v.sample(3)
+    assert v.set("TM_GAMMA_T", 0.6)[0]
+    v.sample()
+    assert v.set("TM_GAMMA_T", 0.7)[0]  # while 0.6 is being built
+    for _ in range(3):
+        v.rebuilt()
+    assert v.node.controller.thrust.Gamma_t == 0.7
+    assert v.node.stats.rebuilds == 1  # the 0.6 build was dropped, not flown
+
+
+def test_a_build_that_fails_is_reported_and_the_controller_flies_on(monkeypatch, caplog):
+    from flightstack import node as node_mod
+
+    def broken(*a, **kw):
+        raise RuntimeError("no compiler today")
+
+    v = Vehicle()
+    v.sample(3)
+    ctrl = v.node.controller
+    monkeypatch.setattr(node_mod, "make_controller", broken)
+    assert v.set("TM_GAMMA_T", 0.6)[0]
+    with caplog.at_level(logging.ERROR, logger="flightstack"):
+        v.sample()
+        v.rebuilt()
+        v.sample(5)  # not retried every sample
+    assert v.node.controller is ctrl
+    assert caplog.text.count("parameters not applied") == 1
+    texts = [t.text for t in v.commander.pop_texts()]
+    assert any("Parameters not applied: no compiler today" in t for t in texts), texts
