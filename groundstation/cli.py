@@ -438,7 +438,10 @@ def cmd_replay(args) -> int:
     try:
         return replay(args.file, screenshot=args.screenshot)
     except ReplayError as exc:
-        fail("groundstation replay", str(exc))
+        if exc.exit_code == 2:
+            fail("groundstation replay", str(exc))
+        sys.stderr.write(f"groundstation replay: {exc}\n")
+        return exc.exit_code
 
 
 def cmd_demo(args) -> int:

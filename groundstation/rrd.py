@@ -59,11 +59,16 @@ The position error is matched exactly as ``bench.sitl_pair.metrics`` does: truth
 status samples with the same ``round(t * 1e6)`` (us); unmatched samples wait up to
 :data:`MATCH_WINDOW_S` for their partner (the two streams arrive on different threads).
 
-A blueprint is sent with the file (3D view of ``world``, the events, and time series of
-position/velocity vs reference, tracking error, attitude, body rate, rotors, k_t, gamma,
-e_v, e_omega, NMPC solve time, payload/mass); when the payload attaches it is sent
-again with every time axis zoomed on [impact - 1 s, impact + 4 s] and that window
-selected in the time panel, so the viewer opens on the impact.
+The file holds one recording and, once :meth:`RrdLogger.close` has run, exactly one
+blueprint (3D view of ``world``, the events, and time series of position/velocity vs
+reference, tracking error, attitude, body rate, rotors, k_t, gamma, e_v, e_omega, NMPC
+solve time, payload/mass), written at the end: when the payload attached, every time
+axis is zoomed on [impact - 1 s, impact + 4 s] and that window is selected in the time
+panel. One blueprint, not one at the start and another at the impact: rerun 0.46
+registers each store of a file with its local catalog on its own, and a file of three
+stores (two blueprints) is the one the viewer was seen to refuse ("Data source finished
+without loading a recording", issue 14). A log whose writer was killed has no
+blueprint; ``groundstation replay`` then opens the layout beside it (an ``.rbl``).
 """
 
 from __future__ import annotations
@@ -127,6 +132,15 @@ MASS = "plots/mass"
 Q_WB = "state/q_WB"
 EVENTS = "events"
 META = "meta"
+
+#: Where the 3D view's camera starts, and what it looks at, m (ENU): the missions fly
+#: within ~3 m of the origin at 1-3 m altitude (hover at 2 m, a 2 m circle); the default
+#: camera fits the data's bounding box, which at the impact is the take-off column alone.
+EYE_POSITION_W = [-1.6, -2.2, 2.6]
+EYE_TARGET_W = [0.3, 0.3, 1.4]
+
+#: The name of the blueprint's position plot (replay reads the data back through it).
+POSITION_VIEW = "Position vs reference (m)"
 
 #: Every entity RrdLogger writes (3D ones only while there is something to show).
 ENTITIES = (WORLD, VEHICLE, VEHICLE_FRAME, VEHICLE_ROTORS, TRAJ_TRUE, TRAJ_REF, PAYLOAD,
@@ -196,7 +210,7 @@ def flight_blueprint(impact_t: float | None = None) -> rrb.Blueprint:
         return rrb.TimeSeriesView(name=name, origin="/", contents=list(contents), **axis)
 
     plots = rrb.Grid(
-        plot("Position vs reference (m)", POSITION, POSITION_REF),
+        plot(POSITION_VIEW, POSITION, POSITION_REF),
         plot("Velocity vs reference (m/s)", VELOCITY, VELOCITY_REF),
         plot("Tracking error", POSITION_ERROR, VELOCITY_ERROR),
         plot("Attitude (deg)", ATTITUDE),
@@ -211,7 +225,8 @@ def flight_blueprint(impact_t: float | None = None) -> rrb.Blueprint:
         grid_columns=3,
     )
     left = rrb.Vertical(
-        rrb.Spatial3DView(name="World (ENU)", origin=WORLD),
+        rrb.Spatial3DView(name="World (ENU)", origin=WORLD, eye_controls=rrb.EyeControls3D(
+            position=EYE_POSITION_W, look_target=EYE_TARGET_W, eye_up=[0.0, 0.0, 1.0])),
         rrb.TextLogView(name="Events", origin=EVENTS),
         row_shares=[3, 1],
     )
@@ -705,7 +720,7 @@ class RrdLogger:
     for the append alone); a daemon thread calls :meth:`flush` every ``flush_every_s``
     seconds of wall time, which converts the buffer to columns, sends them and waits
     until the file sink has written them. :meth:`close` flushes, writes the remaining
-    trajectory, re-sends the blueprint and disconnects (the file gets its footer); it
+    trajectory, writes the blueprint and disconnects (the file gets its footer); it
     is idempotent, runs at interpreter exit if nobody called it, and is safe to call
     from a signal handler: the buffer lock is re-entrant and the writing is serialised
     by a second re-entrant lock that is never held while waiting for the first, so a
@@ -732,7 +747,7 @@ class RrdLogger:
         self.flush_every_s = float(flush_every_s)
         self.io_timeout_s = float(io_timeout_s)
         self._rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
-        self._rec.save(str(self.path), default_blueprint=flight_blueprint())
+        self._rec.save(str(self.path))  # the blueprint comes at close (module docstring)
         if recording_name:
             self._rec.send_recording_name(recording_name)
         self._w = _Writer(self._rec, _rotor_positions_B(airframe),
@@ -750,7 +765,6 @@ class RrdLogger:
         self._closing = False
         self._finalised = False
         self._finalise_pending = False
-        self._blueprint_impact: float | None = None
         self._stop = threading.Event()
         #: truth/status/events: messages on disk (counted after the file sink's flush)
         self.stats = {"truth": 0, "status": 0, "events": 0, "flushes": 0, "flush_errors": 0,
@@ -825,7 +839,6 @@ class RrdLogger:
                     self._write(batch)
                     written.append(batch)
                 if written:
-                    self._after_write()
                     self._rec.flush(timeout_sec=self.io_timeout_s)
                     for key, k in (("truth", 0), ("status", 1), ("events", 2)):
                         self.stats[key] += sum(len(b[k]) for b in written)
@@ -856,14 +869,12 @@ class RrdLogger:
                 self.stats["flush_errors"] += 1
                 log.exception("rrd: writing %d events failed", len(events))
 
-    def _after_write(self) -> None:
-        imp = self._w.impact_t
-        if imp is not None and self._blueprint_impact is None:
-            self._blueprint_impact = imp
-            try:
-                self._rec.send_blueprint(flight_blueprint(imp))
-            except Exception:  # noqa: BLE001
-                log.exception("rrd: sending the impact blueprint failed")
+    def _send_blueprint(self) -> None:
+        """The file's one blueprint, zoomed on the impact if there was one (at close)."""
+        try:
+            self._rec.send_blueprint(flight_blueprint(self._w.impact_t))
+        except Exception:  # noqa: BLE001
+            log.exception("rrd: sending the blueprint failed")
 
     def _run(self) -> None:
         while not self._stop.wait(self.flush_every_s):
@@ -891,7 +902,7 @@ class RrdLogger:
                         self._w.finish()
                     except Exception:  # noqa: BLE001
                         log.exception("rrd: writing the final trajectories failed")
-                    self._after_write()
+                    self._send_blueprint()
                 self._finalise_pending = True
             finally:
                 self._depth -= 1
@@ -1126,19 +1137,10 @@ def load_rrd(path: str | Path) -> Flight:
 # --- cost measurement ---------------------------------------------------------------------
 
 
-def bench_logging(seconds: float = 20.0, path: str | Path | None = None,
-                  flush_every_s: float = 0.5) -> dict:
-    """CPU cost of :class:`RrdLogger` per second of flight (500 Hz truth + 500 Hz status).
-
-    Synthetic messages (an orbit, x_pred 21 x 13 on every 5th status as the flight
-    stack publishes it) are built first; then each ``flush_every_s`` of sim time is
-    added and flushed, as the background thread does in real time. The cost is the
-    process CPU time (all threads, rerun's own writer threads included) of the adds,
-    the flushes and the close, divided by the sim seconds.
-    """
-    import os
-    import tempfile
-
+def synthetic_flight(seconds: float) -> tuple[list[TruthMsg], list[ControlStatusMsg]]:
+    """Truth and status at 500 Hz for ``seconds``: an orbit of 1 m radius at 1.5 m,
+    x_pred 21 x 13 on every 5th status as the flight stack publishes it, and a payload
+    attached (the impact) from half-way on."""
     n = int(round(seconds / 0.002))
     t = np.arange(n) * 0.002
     p = np.stack([np.cos(t), np.sin(t), np.full(n, 1.5)], axis=1)
@@ -1154,6 +1156,23 @@ def bench_logging(seconds: float = 20.0, path: str | Path | None = None,
                                np.zeros(4, bool), np.zeros(4), i % 5 == 0, 0.003, 0,
                                x_pred if i % 5 == 0 else None, "dca", i)
               for i in range(n)]
+    return truth, status
+
+
+def bench_logging(seconds: float = 20.0, path: str | Path | None = None,
+                  flush_every_s: float = 0.5) -> dict:
+    """CPU cost of :class:`RrdLogger` per second of flight (500 Hz truth + 500 Hz status).
+
+    The messages of :func:`synthetic_flight` are built first; then each
+    ``flush_every_s`` of sim time is added and flushed, as the background thread does in
+    real time. The cost is the process CPU time (all threads, rerun's own writer threads
+    included) of the adds, the flushes and the close, divided by the sim seconds.
+    """
+    import os
+    import tempfile
+
+    truth, status = synthetic_flight(seconds)
+    n = len(truth)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(path) if path is not None else Path(tmp) / "bench.rrd"
         per_flush = int(round(flush_every_s / 0.002))

@@ -269,12 +269,14 @@ def tlog_to_rrd(tlog_path: str | Path, rrd_path: str | Path, *, app_id: str = "d
     import rerun as rr
 
     from . import rrd
-    from .report import tracking_errors
+    from .report import impact_time, tracking_errors
 
     flight = read_tlog(tlog_path, sysid=sysid, f_max_N=f_max_N)
     out = Path(rrd_path)
     rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
-    rec.save(str(out), default_blueprint=rrd.flight_blueprint())
+    # one blueprint, zoomed on the impact (the whole flight is known here; see rrd's
+    # module docstring for why a file holds one)
+    rec.save(str(out), default_blueprint=rrd.flight_blueprint(impact_time(flight)))
     try:
         rec.send_recording_name(recording_name or Path(tlog_path).name)
         w = rrd._Writer(rec, rrd._rotor_positions_B(None))

@@ -13,11 +13,11 @@ from bench.sitl_pair import ROOT, Pair, wait_for_line
 from tests.mavlink_client import udp_port
 
 
-def gs(*argv, timeout=120.0, **kw) -> subprocess.CompletedProcess:
+def gs(*argv, timeout=120.0, extra_env: dict | None = None, **kw) -> subprocess.CompletedProcess:
     """Run ``groundstation ARGV`` to completion (bounded)."""
     return subprocess.run([sys.executable, "-m", "groundstation.cli", *map(str, argv)],
                           cwd=ROOT, capture_output=True, text=True, timeout=timeout,
-                          env=dict(os.environ, PYTHONUNBUFFERED="1"), **kw)
+                          env=dict(os.environ, PYTHONUNBUFFERED="1", **(extra_env or {})), **kw)
 
 
 def gs_popen(*argv, **kw) -> subprocess.Popen:

@@ -8,8 +8,10 @@ import time
 
 import pytest
 
+from groundstation.replay import vulkan_driver
 from tests.groundstation.conftest import gs, gs_popen
 from tests.groundstation.test_flights import ENTITIES, rrd_entities, tlog_counts
+from tests.groundstation.test_replay import XYZ, assert_viewer_shows_flight, colour_pixels
 
 
 def _alive(pid: int) -> bool:
@@ -46,7 +48,8 @@ def _wait_stdout(p, needle: str, timeout_s: float) -> str:
 
 
 def test_demo_flies_the_payload_mission_and_reports(tmp_path):
-    r = gs("demo", "--out", tmp_path, "--free-ports", timeout=400)
+    # 4x real time: the demo's own link and timeouts run on wall time and allow it
+    r = gs("demo", "--out", tmp_path, "--free-ports", "--speed", "4", timeout=400)
     print(r.stdout[-4000:])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
     assert "payload 0.5 kg dropped from 0.8 m" in r.stdout
@@ -64,6 +67,13 @@ def test_demo_flies_the_payload_mission_and_reports(tmp_path):
     assert d["mae_p_cm"] < 10.0
     for name, pid in _pids(r.stdout).items():
         assert not _alive(pid), f"{name} still running"
+    # the README's replay of this very file: the viewer shows the flight (issue 14)
+    if vulkan_driver() is not None:
+        assert_viewer_shows_flight(rrd, tmp_path)
+        shot = tmp_path / "shot.png"
+        r = gs("replay", rrd, "--screenshot", shot, timeout=240)
+        assert r.returncode == 0 and "paused at the impact" in r.stdout, (r.stdout, r.stderr)
+        assert min(colour_pixels(shot, XYZ)) > 100
 
 
 @pytest.mark.parametrize("how", ["sigint", "child-dies"])

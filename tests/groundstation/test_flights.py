@@ -19,7 +19,9 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil  # noqa: E402
 
 from bench.sitl_pair import metrics  # noqa: E402
+from groundstation.replay import vulkan_driver  # noqa: E402
 from tests.groundstation.conftest import gs, gs_popen  # noqa: E402
+from tests.groundstation.test_replay import assert_viewer_shows_flight  # noqa: E402
 
 ENTITIES = ("world/vehicle", "world/trajectory/true", "world/trajectory/reference",
             "world/vehicle/rotors", "plots/position", "plots/position_ref", "plots/velocity",
@@ -99,6 +101,9 @@ def test_hover_mission_completes_logs_and_reports(vehicle, tmp_path):
     assert rep["impact_time_s"] is None
     # It landed: the vehicle's truth ends on the ground.
     assert vehicle.pair.recorder.truth[-1].p_W[2] < 0.1
+    # A mission's .rrd replays: the viewer shows it, paused at its end (issue 14).
+    if vulkan_driver() is not None:
+        assert_viewer_shows_flight(rrd, tmp_path, impact=False)
 
 
 def test_circle_mission_survives_a_payload_drop(vehicle, tmp_path):
@@ -181,5 +186,7 @@ def test_log_records_until_interrupted(vehicle, tmp_path):
     counts = tlog_counts(res["tlog"])
     assert counts.get("HEARTBEAT", 0) >= 3
     assert "plots/position" in rrd_entities(res["rrd"])
+    if vulkan_driver() is not None:  # `log`'s .rrd replays (issue 14)
+        assert_viewer_shows_flight(res["rrd"], tmp_path, impact=False)
     assert res["zenoh"]["truth"]["received"] > 1000
     assert res["zenoh"]["truth"]["lost"] == 0
