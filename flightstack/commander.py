@@ -323,11 +323,16 @@ class Commander:
         return CommandResult(MAV_RESULT_ACCEPTED)
 
     def set_mission_current(self, seq: int) -> CommandResult:
-        """MISSION_SET_CURRENT: continue (or start) the mission at item seq."""
+        """MISSION_SET_CURRENT: continue (or start) the mission at item seq. The item being
+        flown, set again, is left alone (as PX4: only a changed index re-plans), so a
+        repeated MISSION_SET_CURRENT does not restart it (brake, hold time, turns)."""
         with self._lock:
             if not 0 <= int(seq) < len(self._mission):
                 return self._deny(DENIED, f"Mission: no item {seq} (count "
                                           f"{len(self._mission)})")
+            if (int(seq) == self._mis_cur and self._mis_started and not self._mis_finished
+                    and (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION)):
+                return self._ok(f"already at mission item {seq}")
             self._mis_cur = int(seq)
             self._mis_finished = False
             self._mis_started = False
@@ -891,7 +896,9 @@ class Commander:
 
     def change_speed(self, speed: float) -> CommandResult:
         """DO_CHANGE_SPEED (ground speed): the cruise speed of the next moves; -1: no change,
-        -2: back to MPC_XY_CRUISE. A reposition under way is re-planned at the new speed."""
+        -2: back to MPC_XY_CRUISE. A reposition under way is re-planned at a new speed (a
+        brake to rest, then the move); the speed it already flies at leaves it alone (a
+        DO_CHANGE_SPEED sent again, e.g. a client's retransmission, must not brake it)."""
         with self._lock:
             s = float(speed)
             if math.isnan(s):
@@ -908,7 +915,7 @@ class Commander:
                                           f"MPC_XY_VEL_MAX {self._params.mpc_xy_vel_max:g}")
             self._cruise_override = s
             goal = self._goal
-            if (goal is not None and self._armed and self._main == MAIN_AUTO
+            if (goal is not None and goal[1] != s and self._armed and self._main == MAIN_AUTO
                     and self._traj is not None and self._t is not None
                     and self._t < getattr(self._traj, "t_end", -math.inf)):
                 self._goal = (goal[0], s)

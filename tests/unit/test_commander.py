@@ -262,6 +262,26 @@ def test_change_speed_and_reposition():
     assert cmd.reposition([0.0, 0.0, -1.0]).result == DENIED
 
 
+def test_the_same_speed_again_does_not_replan_a_reposition():
+    """DO_CHANGE_SPEED with the speed already flown (sent again, e.g. a retransmission
+    executed as a new command) leaves the reposition alone; it braked to rest and started
+    the move again. A new speed re-plans, as before."""
+    cmd, veh = _flying()
+    assert cmd.change_speed(1.0).accepted
+    assert cmd.reposition([20.0, 0.0, float("nan")]).accepted
+    veh.run(3.0)
+    assert np.linalg.norm(veh.v) == pytest.approx(1.0, rel=1e-6)
+    n = len(veh.outputs)
+    assert cmd.change_speed(1.0).accepted
+    speeds = []
+    veh.run(1.0, until=lambda v: speeds.append(np.linalg.norm(v.v)) and False)
+    assert min(speeds) == pytest.approx(1.0, rel=1e-6)
+    assert not any(o.trajectory_changed for o in veh.outputs[n:])
+    assert cmd.change_speed(2.0).accepted
+    veh.run(5.0)
+    assert np.linalg.norm(veh.v) == pytest.approx(2.0, rel=1e-6)
+
+
 def test_mode_refusals():
     cmd, veh = _flying()
     cmd.pop_texts()

@@ -432,6 +432,42 @@ def test_mission_ends_in_hold_and_restarts():
     assert cmd.mission_progress().reached == (0, 1) and cmd.mission_progress().run == 2
 
 
+def _speeds(veh, seconds):
+    out = []
+    veh.run(seconds, until=lambda v: out.append(float(np.linalg.norm(v.v))) and False)
+    return out
+
+
+def test_the_current_item_set_again_is_not_restarted():
+    """MISSION_SET_CURRENT with the item being flown (a repeated request) leaves it alone:
+    no new plan, no brake (it restarted the item: a brake to rest, then the move)."""
+    from test_commander import KinematicVehicle
+
+    cmd = Commander(PARAMS.commander, PARAMS.vehicle, np.zeros(3))
+    veh = KinematicVehicle(cmd)
+    veh.run(0.05)
+    cmd.set_mission([cm.MissionItem(0, 22, (0, 0, 0, 0), np.array([NAN, NAN, 2.0])),
+                     cm.MissionItem(1, 16, (0, 0, 0, 0), np.array([20.0, 0.0, 2.0]))])
+    cmd.arm(True)
+    assert cmd.mission_start().accepted
+    assert veh.run(15.0, until=lambda v: cmd.mission_progress().current == 1)
+    veh.run(3.0)  # cruising to item 1
+    cruise = PARAMS.commander.mpc_xy_cruise
+    assert np.linalg.norm(veh.v) == pytest.approx(cruise, rel=1e-3)
+    n = len(veh.outputs)
+    r = cmd.set_mission_current(1)
+    assert r.accepted
+    assert min(_speeds(veh, 1.0)) == pytest.approx(cruise, rel=1e-3)
+    assert not any(o.trajectory_changed for o in veh.outputs[n:])
+    assert "already" in r.text
+    assert cmd.mission_progress().reached == (0,)
+    # another item is a change: planned at once
+    n = len(veh.outputs)
+    assert cmd.set_mission_current(0).accepted and cmd.mission_progress().current == 0
+    veh.run(0.01)
+    assert any(o.trajectory_changed for o in veh.outputs[n:])
+
+
 def test_closed_loop_mission_takeoff_speed_circle_land():
     from flightstack.control.registry import make_controller
     from flightstack.trajectory import Hover
