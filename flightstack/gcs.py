@@ -174,7 +174,9 @@ INVALID_PARAM5_X / 6_Y, z INVALID_PARAM7) is refused in every item: inf is not
 sent, before it is scaled to 1e7 deg (a clamp to INT32_MAX would read as unset). The
 accepted items go to ``commander.set_mission`` as
 :class:`flightstack.commander.MissionItem` (ENU points around ``home``, via
-:mod:`protocols.frames`); a refusal there is MISSION_ACK ERROR. Progress
+:mod:`protocols.frames`); a refusal there is MISSION_ACK ERROR. The mission stored
+already, uploaded again, is ACCEPTED without reaching the commander (a mission being
+flown goes on: PX4 re-plans only a changed mission). Progress
 (``commander.mission_progress()``, when it has one): MISSION_CURRENT streamed
 (1 Hz on both links, and at once when the item changes) and MISSION_ITEM_REACHED
 once per reached item, on both links.
@@ -549,6 +551,13 @@ class _WireItem:
     y: int
     z: float
     xy_deg: tuple | None = None  # the legacy MISSION_ITEM's x, y as sent (float deg), else None
+
+
+def _wire_key(w: _WireItem) -> tuple:
+    """An uploaded item as compared for "the same mission": its wire fields, the floats as
+    their bytes (NaN equals NaN); a legacy item equals the MISSION_ITEM_INT it scales to."""
+    return (w.seq, w.frame, w.command, w.autocontinue, w.x, w.y,
+            struct.pack("<5d", *w.params, w.z))
 
 
 @dataclass
@@ -1299,7 +1308,12 @@ class GcsLinks:
             up.partner[0], up.partner[1], len(up.items), M.MAV_MISSION_TYPE_MISSION))
 
     def _store_mission(self, wire: list) -> tuple[int, str]:
-        """Convert and hand to the commander; (MAV_MISSION_RESULT, reason)."""
+        """Convert and hand to the commander; (MAV_MISSION_RESULT, reason). The mission
+        stored already, uploaded again (a second ground station syncing, a retry after a
+        lost MISSION_ACK), changes nothing: the one being flown goes on where it is (PX4
+        re-plans only a changed mission, its mission_id), not stopped for a hold."""
+        if [_wire_key(w) for w in wire] == [_wire_key(w) for w in self._mission]:
+            return M.MAV_MISSION_ACCEPTED, ""
         try:
             items = [self._to_mission_item(w) for w in wire]
         except ValueError as exc:

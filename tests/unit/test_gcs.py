@@ -549,10 +549,13 @@ def test_command_int_retransmission_and_a_mission_change_in_between(rig):
                        round(lat * 1e7), round(lon * 1e7), 495.0).result == A
     assert command_int(c, *args).result == A  # superseded by the one at 495 m
     assert len(rig.cmdr.calls_of("reposition")) == 3
-    # MISSION_START, a mission upload (count 0: a clear), MISSION_START again: executed
+    # MISSION_START, a mission upload (one RTL item), MISSION_START again: executed
     assert command(c, M.MAV_CMD_MISSION_START).result == A
     drain(c)
-    c.mav.mission_count_send(1, 1, 0, 0)
+    c.mav.mission_count_send(1, 1, 1, 0)
+    assert recv(c, "MISSION_REQUEST_INT") is not None
+    c.mav.mission_item_int_send(1, 1, 0, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                0, 1, 0, 0, 0, 0, 0, 0, 0, 0)
     assert recv(c, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
     assert command(c, M.MAV_CMD_MISSION_START, confirmation=1).result == A
     assert len([x for x in rig.cmdr.calls_of("set_mode") if x[1] == (4, 4)]) == 2

@@ -468,6 +468,25 @@ def test_the_current_item_set_again_is_not_restarted():
     assert any(o.trajectory_changed for o in veh.outputs[n:])
 
 
+def test_the_stored_mission_uploaded_again_changes_nothing(rig):
+    """An identical re-upload (a second ground station syncing, a retry after a lost
+    MISSION_ACK) is ACCEPTED and does not reach the commander: a mission being flown goes
+    on (set_mission holds a running mission and resets its progress)."""
+    c, items = rig.gcs, five_items()
+    assert upload(c, items).type == M.MAV_MISSION_ACCEPTED
+    n = len(rig.cmdr.given)
+    assert upload(c, items).type == M.MAV_MISSION_ACCEPTED
+    assert upload(rig.api, items).type == M.MAV_MISSION_ACCEPTED
+    assert len(rig.cmdr.given) == n
+    assert_stored(c, items)
+    # one field different is another mission
+    other = [dict(it) for it in items]
+    other[3]["param1"] = 1.5
+    assert upload(c, other).type == M.MAV_MISSION_ACCEPTED
+    assert len(rig.cmdr.given) == n + 1
+    assert_stored(c, other)
+
+
 def test_closed_loop_mission_takeoff_speed_circle_land():
     from flightstack.control.registry import make_controller
     from flightstack.trajectory import Hover
