@@ -59,6 +59,16 @@ class ReplayError(RuntimeError):
 
 
 def rerun_binary() -> str:
+    """The viewer's own executable: the ``rerun`` on PATH is a Python wrapper that starts
+    it as a child, which a signal to the wrapper would leave behind."""
+    try:
+        import rerun_cli
+
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
     here = Path(sys.executable).parent / "rerun"
     if here.exists():
         return str(here)
@@ -291,7 +301,7 @@ def replay(path: Path, screenshot: str | None = None) -> int:
         print(f"{png}: {_summary(s)}")
         return 0
     s = show(path, headless=False, keep_open=True)
-    print(f"viewer: {_summary(s)}; close its window to end")
+    print(f"viewer {s.viewer.endpoint}: {_summary(s)}; close its window to end", flush=True)
     try:
         return s.viewer.wait()
     except KeyboardInterrupt:

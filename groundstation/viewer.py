@@ -31,6 +31,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -44,6 +45,21 @@ MCP_PROTOCOL = "2025-03-26"
 
 _LISTEN = re.compile(r"Listening for gRPC connections on ([0-9.]+):(\d+)")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+#: A viewer log line about loading data ("reload" in an X11 complaint is not one).
+_ABOUT_LOADING = re.compile(r"\bload|\brrd\b|data.source")
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when this process dies, even by SIGKILL (Linux)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+_PREEXEC = _die_with_parent if sys.platform == "linux" else None
 
 
 class ViewerError(RuntimeError):
@@ -122,6 +138,14 @@ class Viewer:
 
     # --- processes --------------------------------------------------------------------
 
+    @classmethod
+    def attach(cls, rerun: str, endpoint: str) -> Viewer:
+        """An MCP session with a viewer that is already running at ``endpoint``."""
+        v = cls(rerun, [])
+        v.endpoint = endpoint
+        v._start_mcp()
+        return v
+
     def start(self) -> Viewer:
         cmd = [self.rerun, *self.paths, "--bind", "127.0.0.1", "--port", "0"]
         if self.headless:
@@ -131,7 +155,8 @@ class Viewer:
         try:
             self.viewer = subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
                                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                           text=True, env=self.env, start_new_session=True)
+                                           text=True, env=self.env, start_new_session=True,
+                                           preexec_fn=_PREEXEC)
         except OSError as exc:
             raise ViewerError(f"cannot start the viewer {self.rerun}: {exc}") from None
         self._vlog = _Reader(self.viewer.stderr)
@@ -141,11 +166,15 @@ class Viewer:
             self.close()
             raise ViewerError("the viewer did not start: " + self._last_error(self._vlog))
         self.endpoint = f"http://127.0.0.1:{m.group(2)}"
+        self._start_mcp()
+        return self
+
+    def _start_mcp(self) -> None:
         self.mcp = subprocess.Popen([self.rerun, "mcp", "--endpoint", self.endpoint,
                                      "--toolsets", "viewer"],
                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True, env=self.env,
-                                    start_new_session=True)
+                                    start_new_session=True, preexec_fn=_PREEXEC)
         self._out = _Reader(self.mcp.stdout)
         self._out.start()
         self._mlog = _Reader(self.mcp.stderr)
@@ -153,10 +182,10 @@ class Viewer:
         self._request("initialize", {"protocolVersion": MCP_PROTOCOL, "capabilities": {},
                                      "clientInfo": {"name": "groundstation", "version": "1"}})
         self._send({"jsonrpc": "2.0", "method": "notifications/initialized"})
-        return self
 
     def alive(self) -> bool:
-        return self.viewer is not None and self.viewer.poll() is None
+        """The viewer runs (an attached session assumes it does)."""
+        return self.viewer is None or self.viewer.poll() is None
 
     def wait(self) -> int:
         """Until the user closes the viewer's window; its exit code."""
@@ -164,17 +193,23 @@ class Viewer:
         return self.viewer.wait()
 
     def close(self) -> None:
+        """End the MCP server and the viewer: each by its pid, then anything it started
+        (each leads its own session, so its process group is its pid)."""
         for p in (self.mcp, self.viewer):
-            if p is None or p.poll() is not None:
+            if p is None:
                 continue
-            try:
-                os.kill(p.pid, signal.SIGTERM)
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.kill(p.pid, signal.SIGKILL)
-                p.wait(timeout=10)
-            except ProcessLookupError:
-                pass
+            for sig, wait_s in ((signal.SIGTERM, 10), (signal.SIGKILL, 10)):
+                try:
+                    if p.poll() is None:
+                        os.kill(p.pid, sig)
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+                try:
+                    p.wait(timeout=wait_s)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
         for p in (self.mcp,):
             if p is not None and p.stdin:
                 try:
@@ -284,7 +319,9 @@ class Viewer:
         for e in self.logs():
             level = str(e.get("level", "")).upper()
             text = str(e.get("message") or e)
-            if "ERROR" in level or ("WARN" in level and "load" in text.lower()):
+            about = f"{e.get('target', '')} {text}".lower()
+            # about loading, not the window system's complaints (XSETTINGS under Xvfb)
+            if ("ERROR" in level or "WARN" in level) and _ABOUT_LOADING.search(about):
                 # multi-line messages: the reason is on the second line
                 found.append(": ".join(dict.fromkeys(
                     ln.strip() for ln in text.splitlines() if ln.strip())))

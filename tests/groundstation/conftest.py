@@ -20,10 +20,11 @@ def gs(*argv, timeout=120.0, extra_env: dict | None = None, **kw) -> subprocess.
                           env=dict(os.environ, PYTHONUNBUFFERED="1", **(extra_env or {})), **kw)
 
 
-def gs_popen(*argv, **kw) -> subprocess.Popen:
+def gs_popen(*argv, extra_env: dict | None = None, **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "groundstation.cli", *map(str, argv)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"), **kw)
+                            env=dict(os.environ, PYTHONUNBUFFERED="1", **(extra_env or {})),
+                            **kw)
 
 
 @dataclass

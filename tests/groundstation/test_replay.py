@@ -178,6 +178,76 @@ def test_a_viewer_that_cannot_render_exits_1_with_one_line(flight_rrd, tmp_path)
     assert not (tmp_path / "x.png").exists()
 
 
+@pytest.fixture
+def xdisplay(tmp_path):
+    """A virtual X display (Xvfb, its own number chosen with -displayfd), ended by pid."""
+    import signal
+    import subprocess
+
+    if shutil.which("Xvfb") is None:
+        pytest.skip("no Xvfb (Debian: apt install xvfb); .ci/run installs it")
+    r, w = os.pipe()
+    p = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1600x900x24",
+                          "-nolisten", "tcp", "-ac"], pass_fds=(w,), stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
+    os.close(w)
+    try:
+        import select
+
+        ready, _, _ = select.select([r], [], [], 20)
+        assert ready, "Xvfb did not report its display in 20 s"
+        number = os.read(r, 64).decode().strip()
+        os.close(r)
+        yield f":{number}"
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)
+
+
+@needs_vulkan
+def test_replay_opens_the_viewer_window_on_the_flight(flight_rrd, xdisplay, tmp_path):
+    """Without --screenshot: a windowed viewer (on a virtual display), paused at the
+    impact; asked from outside through its own endpoint; Ctrl-C ends it and the viewer."""
+    import re
+    import signal
+
+    from groundstation.replay import rerun_binary
+    from tests.groundstation.conftest import gs_popen
+
+    p = gs_popen("replay", flight_rrd, extra_env={"DISPLAY": xdisplay})
+    viewer_pids = []
+    try:
+        line = p.stdout.readline()  # bounded: replay's own waits are (60 s load)
+        m = re.match(r"viewer (http://127\.0\.0\.1:\d+): .*paused at the impact, 1\.502 s",
+                     line)
+        assert m, (xdisplay, line, p.stderr.read() if p.poll() is not None else "")
+        v = Viewer.attach(rerun_binary(), m.group(1))
+        try:
+            st = v.state()
+            (rec,) = st["recordings"]
+            assert rec["play_state"] == "PLAY_STATE_PAUSED"
+            assert rec["current_time"]["time"]["time"] == 1_502_000_000
+            assert len(st["views"]) == 14
+            png = v.screenshot(tmp_path / "window.png",
+                               view_id={x["name"]: x["view_id"] for x in st["views"]}
+                               ["Position vs reference (m)"])
+            assert min(colour_pixels(png, XYZ)) > 30
+        finally:
+            v.close()
+        viewer_pids = [int(x) for x in os.popen(f"pgrep -P {p.pid}").read().split()]
+        assert viewer_pids, "no viewer child"
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    assert p.returncode == 130
+    for pid in viewer_pids:
+        assert not os.path.exists(f"/proc/{pid}") or \
+            open(f"/proc/{pid}/stat").read().split()[2] == "Z", f"viewer {pid} still running"
+
+
 def test_blank_detector_sees_a_blank_image(tmp_path):
     from PIL import Image
 
