@@ -14,6 +14,7 @@ from protocols.cli import (
     positive_float,
     run_until_signalled,
 )
+from protocols.ports import ports as instance_ports
 from protocols.schema import ConfigError
 
 from .params import load_params
@@ -113,8 +114,9 @@ def _start(args) -> int:
             zcfg = zl.make_config(listen=listen, connect=connect, config_file=args.zenoh_config)
         except (ValueError, OSError) as exc:
             fail("flightstack start", f"zenoh: {exc}")
-    sim_addr = args.sim or ("127.0.0.1", 4560 + args.instance)
-    sysid = 1 + args.instance
+    ports = instance_ports(args.instance)
+    sim_addr = args.sim or ("127.0.0.1", ports.hil)
+    sysid = ports.sysid
     if args.scenario is not None:  # fly the paper's scenario on its own, armed
         if key is not None:
             logging.getLogger("flightstack").info(
@@ -145,13 +147,12 @@ def _start(args) -> int:
                       sim_addr=sim_addr, zenoh_config=zcfg, armed=False, commander=commander,
                       reconnect=True)
     node.attach_param_store(store)
-    i = args.instance
-    gcs_remote = (args.gcs_host, args.gcs_port or 14550 + i)
-    api_remote = (args.gcs_host, args.api_port or 14540 + i)
+    gcs_remote = (args.gcs_host, args.gcs_port or ports.gcs_remote)
+    api_remote = (args.gcs_host, args.api_port or ports.api_remote)
     try:
         gcs = GcsLinks(sysid, commander, store, node.latest, gcs_remote=gcs_remote,
-                       gcs_local_port=args.gcs_local_port or 18570 + i, api_remote=api_remote,
-                       api_local_port=args.api_local_port or 14580 + i, home=home,
+                       gcs_local_port=args.gcs_local_port or ports.gcs_local, api_remote=api_remote,
+                       api_local_port=args.api_local_port or ports.api_local, home=home,
                        on_params=lambda p: commander.set_params(p.commander),
                        signing_key=key, bind_host=args.bind)
         gcs.start()

@@ -10,10 +10,8 @@ JSON5 config file replaces all of it (routers, other endpoints).
 
 Port scheme (loopback TCP): role *r* of instance *i* listens on
 ``7450 + 10 * i + r`` with r = 0 sitl, 1 flightstack, 2 groundstation
-(:func:`zenoh_port`). For i in 0..254 that is 7450..9992, clear of
-zenohd's own 7447, of the MAVLink ports 4560 + i (HIL), 14540 + i,
-14550 + i, 14580 + i and 18570 + i, and below the Linux ephemeral range
-(32768 and up). :func:`default_endpoints` gives the mesh: sitl listens;
+(:func:`zenoh_port`, computed with the MAVLink ports in :mod:`protocols.ports`).
+:func:`default_endpoints` gives the mesh: sitl listens;
 flightstack listens and connects to sitl; groundstation connects to both
 (zenoh peers do not forward for each other, so every pair is linked).
 
@@ -34,17 +32,13 @@ import zenoh
 
 from . import messages as msgs
 from .messages import DecodeError, EncodeError, decode, encode
+from .ports import MAX_INSTANCE, ROLES, sysid_of, zenoh_port  # noqa: F401 - re-exported
 
 ROOT = "quad"
 TRUTH = "truth"
 CONTROL_STATUS = "control/status"
 SIM_PAYLOAD = "sim/payload"
 SIM_RESET = "sim/reset"
-
-ZENOH_BASE_PORT = 7450
-INSTANCE_STRIDE = 10
-ROLES = {"sitl": 0, "flightstack": 1, "groundstation": 2}
-MAX_INSTANCE = 254  # system id 1 + i <= 255
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$")
 
@@ -62,24 +56,6 @@ def key(sysid: int, *parts: str) -> str:
                 raise ValueError(f"bad key part {part!r} (chunks of [A-Za-z0-9_-.], no wildcards)")
             chunks.append(c)
     return "/".join((ROOT, str(sysid), *chunks))
-
-
-def sysid_of(instance: int) -> int:
-    return 1 + _instance(instance)
-
-
-def _instance(instance: int) -> int:
-    if isinstance(instance, bool) or not isinstance(instance, int) or not (
-            0 <= instance <= MAX_INSTANCE):
-        raise ValueError(f"instance must be an integer in 0..{MAX_INSTANCE}, got {instance!r}")
-    return instance
-
-
-def zenoh_port(role: str, instance: int = 0) -> int:
-    """Loopback TCP port ``role`` of ``instance`` listens on (see the module docstring)."""
-    if role not in ROLES:
-        raise ValueError(f"role must be one of {sorted(ROLES)}, got {role!r}")
-    return ZENOH_BASE_PORT + INSTANCE_STRIDE * _instance(instance) + ROLES[role]
 
 
 def endpoint(port: int, host: str = "127.0.0.1") -> str:

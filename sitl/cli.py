@@ -16,6 +16,7 @@ from protocols.cli import (
     positive_float,
     run_until_signalled,
 )
+from protocols.ports import ports as instance_ports
 from protocols.schema import ConfigError
 
 from .airframe import load_airframe
@@ -88,7 +89,7 @@ def _start(args) -> int:
 
     from .config import load_sim_params
     from .scenario import Scenario
-    from .server import HIL_PORT_BASE, SimServer
+    from .server import SimServer
 
     logging.basicConfig(level=logging.INFO, format="sitl: %(message)s")
     try:
@@ -124,8 +125,8 @@ def _start(args) -> int:
                 connect=args.zenoh_connect, config_file=args.zenoh_config)
         except (ValueError, OSError) as exc:
             fail("sitl start", f"zenoh: {exc}")
-    server = SimServer(af, sp, sc, sysid=1 + args.instance,
-                       hil_port=args.hil_port or HIL_PORT_BASE + args.instance,
+    ports = instance_ports(args.instance)
+    server = SimServer(af, sp, sc, sysid=ports.sysid, hil_port=args.hil_port or ports.hil,
                        lockstep=not args.no_lockstep, speed=args.speed, duration_s=duration,
                        zenoh_config=zcfg, hil_bind=args.hil_bind)
     try:

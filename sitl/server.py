@@ -43,6 +43,7 @@ import numpy as np
 from protocols import mavlink as mav
 from protocols import messages as msgs
 from protocols import zenoh_link as zl
+from protocols.ports import ports
 from protocols.wait import Waiter
 
 from .airframe import Airframe
@@ -53,7 +54,6 @@ from .sim import Simulation
 
 log = logging.getLogger("sitl")
 
-HIL_PORT_BASE = 4560
 SIM_COMPONENT = 1  # the simulator's MAVLink component id on the HIL link
 _ODOMETRY = mav.mavlink.MAVLink_odometry_message
 _HIL_SENSOR = mav.mavlink.MAVLink_hil_sensor_message
@@ -104,7 +104,7 @@ class SimServer:
         scenario: Scenario,
         *,
         sysid: int = 1,
-        hil_port: int = HIL_PORT_BASE,
+        hil_port: int = ports(0).hil,  # instance i: ports(i).hil
         lockstep: bool = True,
         speed: float = 1.0,
         duration_s: float | None = None,
