@@ -228,6 +228,7 @@ import numpy as np
 from protocols import frames, px4, signing
 from protocols import mavlink as mav
 from protocols.frames import PX4_HOME, Home
+from protocols.ports import ports
 
 from .commander import MissionItem
 from .param_store import ParamStore
@@ -619,10 +620,10 @@ class GcsLinks:
         params: ParamStore,
         telemetry_source,
         *,
-        gcs_remote: tuple[str, int] = ("127.0.0.1", 14550),
-        gcs_local_port: int = 18570,
-        api_remote: tuple[str, int] = ("127.0.0.1", 14540),
-        api_local_port: int = 14580,
+        gcs_remote: tuple[str, int] = ("127.0.0.1", ports(0).gcs_remote),
+        gcs_local_port: int = ports(0).gcs_local,
+        api_remote: tuple[str, int] = ("127.0.0.1", ports(0).api_remote),
+        api_local_port: int = ports(0).api_local,
         home: Home = PX4_HOME,
         bind_host: str = "127.0.0.1",
         on_params=None,
