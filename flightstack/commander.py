@@ -73,6 +73,14 @@ from flightstack.trajectory import (
     Transition,
 )
 from protocols import px4
+from protocols.mavlink_enums import (
+    MavCmd,
+    MavLandedState,
+    MavModeFlag,
+    MavResult,
+    MavSeverity,
+    MavState,
+)
 from protocols.px4 import (  # noqa: F401 - MAIN_*/SUB_* are the commander's API too
     MAIN_ACRO,
     MAIN_ALTCTL,
@@ -92,23 +100,8 @@ from protocols.px4 import (  # noqa: F401 - MAIN_*/SUB_* are the commander's API
     custom_mode,
 )
 
-# MAV_RESULT
-MAV_RESULT_ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = (
-    0, 1, 2, 3, 4, 5)
-MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED = TEMPORARILY_REJECTED, DENIED
-MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED, MAV_RESULT_IN_PROGRESS = UNSUPPORTED, FAILED, IN_PROGRESS
-
-# PX4 custom main modes and sub-modes, and the custom_mode encoding: protocols.px4
-
-# MAV_LANDED_STATE
-LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
-# MAV_STATE (HEARTBEAT.system_status)
-MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
-# MAV_MODE_FLAG (HEARTBEAT.base_mode)
-MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_AUTO_ENABLED, MODE_FLAG_GUIDED_ENABLED = 1, 4, 8
-MODE_FLAG_STABILIZE_ENABLED, MODE_FLAG_MANUAL_INPUT_ENABLED, MODE_FLAG_SAFETY_ARMED = 16, 64, 128
-# MAV_SEVERITY (STATUSTEXT)
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
+# MAV_RESULT, MAV_STATE, MAV_MODE_FLAG, MAV_SEVERITY, MAV_LANDED_STATE, MAV_CMD:
+# protocols.mavlink_enums
 
 LAND_Z_TOL_M = 0.05  # landed: at most this far above home z ...
 LAND_V_TOL_M_S = 0.1  # ... and slower than this, for LNDMC_TRIG_TIME
@@ -123,13 +116,11 @@ OFFBOARD_T_MIN_S = 0.5  # shortest transition to a new offboard setpoint
 TEXTS_MAX = 64
 MISSION_ACC_RAD_M = 0.3  # a mission item is reached within this of its end point
 
-# MAV_CMD of the mission items run here
-CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TURNS, CMD_NAV_LOITER_TIME = 16, 18, 19
-CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_CHANGE_SPEED = 20, 21, 22, 178
-CMD_NAV_DELAY = 93
-MISSION_COMMANDS = (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TURNS, CMD_NAV_LOITER_TIME,
-                    CMD_NAV_RETURN_TO_LAUNCH, CMD_NAV_LAND, CMD_NAV_TAKEOFF, CMD_DO_CHANGE_SPEED,
-                    CMD_NAV_DELAY)
+#: the mission items run here: those with a point (p_W), and the others
+MISSION_POINT_COMMANDS = frozenset((MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TURNS,
+                                    MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF))
+MISSION_COMMANDS = MISSION_POINT_COMMANDS | {MavCmd.NAV_RETURN_TO_LAUNCH,
+                                             MavCmd.DO_CHANGE_SPEED, MavCmd.NAV_DELAY}
 
 #: the modes flown here (a subset of PX4's)
 MODE_NAMES = {k: px4.MODE_NAMES[k] for k in (
@@ -142,13 +133,14 @@ _UNSUPPORTED_MAIN = {m: px4.MODE_NAMES[(m, 0)]
 
 def base_mode_flags(main: int, armed: bool) -> int:
     """HEARTBEAT base_mode as PX4 sets it (mavlink_messages get_mavlink_navigation_mode)."""
-    flags = MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_FLAG_SAFETY_ARMED if armed else 0)
+    flags = MavModeFlag.CUSTOM_MODE_ENABLED | (MavModeFlag.SAFETY_ARMED if armed else 0)
     if main == MAIN_POSCTL:
-        flags |= (MODE_FLAG_MANUAL_INPUT_ENABLED | MODE_FLAG_STABILIZE_ENABLED
-                  | MODE_FLAG_GUIDED_ENABLED)
+        flags |= (MavModeFlag.MANUAL_INPUT_ENABLED | MavModeFlag.STABILIZE_ENABLED
+                  | MavModeFlag.GUIDED_ENABLED)
     elif main in (MAIN_AUTO, MAIN_OFFBOARD):
-        flags |= MODE_FLAG_AUTO_ENABLED | MODE_FLAG_STABILIZE_ENABLED | MODE_FLAG_GUIDED_ENABLED
-    return flags
+        flags |= (MavModeFlag.AUTO_ENABLED | MavModeFlag.STABILIZE_ENABLED
+                  | MavModeFlag.GUIDED_ENABLED)
+    return int(flags)
 
 
 def yaw_of(q_WB) -> float:
@@ -163,7 +155,7 @@ class CommandResult:
 
     @property
     def accepted(self) -> bool:
-        return self.result == MAV_RESULT_ACCEPTED
+        return self.result == MavResult.ACCEPTED
 
 
 @dataclass(frozen=True)
@@ -257,7 +249,7 @@ class Commander:
         self._yaw = 0.0
         self._armed = False
         self._main, self._sub = MAIN_POSCTL, SUB_POSCTL_POSCTL
-        self._landed = LANDED_ON_GROUND
+        self._landed = MavLandedState.ON_GROUND
         self._traj = None
         self._changed = False
         self._pending = None  # plan(t, p, v, a, j, yaw) -> trajectory, built in update()
@@ -294,10 +286,10 @@ class Commander:
 
     def set_home(self, home_W) -> CommandResult:
         if not _finite(home_W):
-            return self._deny(DENIED, "set home: NaN")
+            return self._deny(MavResult.DENIED, "set home: NaN")
         with self._lock:
             self._home = np.asarray(home_W, dtype=float).reshape(3).copy()
-        return CommandResult(MAV_RESULT_ACCEPTED)
+        return CommandResult(MavResult.ACCEPTED)
 
     def set_mission(self, items) -> CommandResult:
         """Store the mission items (a list of :class:`MissionItem`); an empty list clears
@@ -305,22 +297,22 @@ class Commander:
         items = list(items)
         for k, it in enumerate(items):
             if not isinstance(it, MissionItem) or it.command not in MISSION_COMMANDS:
-                return CommandResult(DENIED, f"Mission refused: item {k} ({it!r:.40}) is not "
-                                             "a supported mission item")
+                return CommandResult(MavResult.DENIED, f"Mission refused: item {k} ({it!r:.40}) "
+                                                       "is not a supported mission item")
             if _has_inf(it.params) or (it.p_W is not None and _has_inf(it.p_W)):
                 # NaN in p_W is "the current coordinate" (_mis_point); inf is no coordinate
-                return CommandResult(DENIED, f"Mission refused: item {k} has an infinite "
+                return CommandResult(MavResult.DENIED, f"Mission refused: item {k} has an infinite "
                                              "value")
         with self._lock:
             if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
                 self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
-                self._say(SEVERITY_WARNING, "Mission replaced: holding")
+                self._say(MavSeverity.WARNING, "Mission replaced: holding")
             self._mission = items
             self._mis_cur = 0
             self._mis_reached = []
             self._mis_finished = False
             self._mis_started = False
-        return CommandResult(MAV_RESULT_ACCEPTED)
+        return CommandResult(MavResult.ACCEPTED)
 
     def set_mission_current(self, seq: int) -> CommandResult:
         """MISSION_SET_CURRENT: continue (or start) the mission at item seq. The item being
@@ -328,7 +320,7 @@ class Commander:
         repeated MISSION_SET_CURRENT does not restart it (brake, hold time, turns)."""
         with self._lock:
             if not 0 <= int(seq) < len(self._mission):
-                return self._deny(DENIED, f"Mission: no item {seq} (count "
+                return self._deny(MavResult.DENIED, f"Mission: no item {seq} (count "
                                           f"{len(self._mission)})")
             if (int(seq) == self._mis_cur and self._mis_started and not self._mis_finished
                     and (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION)):
@@ -357,9 +349,9 @@ class Commander:
                 self._gcs_lost = False
                 if self._dll_action_t is not None:  # back before the action: stay in hold
                     self._dll_action_t = None
-                    self._say(SEVERITY_INFO, "Connection to ground station regained: holding")
+                    self._say(MavSeverity.INFO, "Connection to ground station regained: holding")
                 else:
-                    self._say(SEVERITY_INFO, "Connection to ground station regained")
+                    self._say(MavSeverity.INFO, "Connection to ground station regained")
 
     def report(self, severity: int, text: str) -> None:
         """A message for the ground station (STATUSTEXT) from another part of the stack."""
@@ -372,11 +364,12 @@ class Commander:
 
     def _deny(self, result: int, text: str) -> CommandResult:
         with self._lock:
-            self._say(SEVERITY_CRITICAL if result == DENIED else SEVERITY_WARNING, text)
+            self._say(MavSeverity.CRITICAL if result == MavResult.DENIED
+                      else MavSeverity.WARNING, text)
         return CommandResult(result, text)
 
     def _ok(self, text: str = "") -> CommandResult:
-        return CommandResult(MAV_RESULT_ACCEPTED, text)
+        return CommandResult(MavResult.ACCEPTED, text)
 
     def _set_mode(self, main: int, sub: int) -> None:
         self._main, self._sub = main, sub
@@ -400,7 +393,7 @@ class Commander:
         return now - self._sp[0] <= self._params.com_of_loss_t
 
     def _flying(self) -> bool:
-        return self._armed and self._landed != LANDED_ON_GROUND
+        return self._armed and self._landed != MavLandedState.ON_GROUND
 
     def _line_limits(self, d: np.ndarray, speed: float) -> tuple[float, float]:
         """Speed and acceleration along direction d within the horizontal and vertical limits."""
@@ -446,8 +439,8 @@ class Commander:
                 return self._arm_locked(force)
             if not self._armed:
                 return self._ok("already disarmed")
-            if self._landed != LANDED_ON_GROUND and not force:
-                return self._deny(DENIED, "Disarming denied: not landed")
+            if self._landed != MavLandedState.ON_GROUND and not force:
+                return self._deny(MavResult.DENIED, "Disarming denied: not landed")
             self._disarm_locked("Disarmed" + (" (forced)" if force else ""))
             return self._ok()
 
@@ -466,10 +459,10 @@ class Commander:
             return self._ok("already armed")
         why = self._prearm_failure()
         if why is not None and (self._p is None or not force):
-            return self._deny(TEMPORARILY_REJECTED, why)
+            return self._deny(MavResult.TEMPORARILY_REJECTED, why)
         dz = float(self._p[2] - self._home[2])
         self._armed = True
-        self._landed = LANDED_ON_GROUND if dz <= ARM_Z_TOL_M else LANDED_IN_AIR
+        self._landed = MavLandedState.ON_GROUND if dz <= ARM_Z_TOL_M else MavLandedState.IN_AIR
         keep = ((self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_LOITER)
                 or (self._main == MAIN_OFFBOARD and self._stream_ok()))
         if not keep:
@@ -479,17 +472,17 @@ class Commander:
         self._disarmed_hover = None
         self._sp_planned = None
         self._pending = self._hold_plan()
-        self._say(SEVERITY_INFO, "Armed" + (" (forced)" if force else ""))
+        self._say(MavSeverity.INFO, "Armed" + (" (forced)" if force else ""))
         return self._ok()
 
     def _disarm_locked(self, text: str) -> None:
         self._armed = False
-        self._landed = LANDED_ON_GROUND
+        self._landed = MavLandedState.ON_GROUND
         self._pending = None
         self._failsafe = False
         self._takeoff_target = None
         self._land_cond_since = None
-        self._say(SEVERITY_INFO, text)
+        self._say(MavSeverity.INFO, text)
 
     def takeoff(self, alt_m: float | None = None) -> CommandResult:
         """Climb to alt_m above home (None or NaN: MIS_TAKEOFF_ALT), then AUTO.LOITER."""
@@ -502,20 +495,21 @@ class Commander:
             alt = self._params.mis_takeoff_alt
         alt_max = _field_max(CommanderParams, "mis_takeoff_alt")
         if not math.isfinite(alt):
-            return self._deny(DENIED, f"Takeoff denied: altitude {alt} m")
+            return self._deny(MavResult.DENIED, f"Takeoff denied: altitude {alt} m")
         if alt <= 0.0:
-            return self._deny(DENIED, f"Takeoff denied: altitude {alt:g} m is not above home")
+            return self._deny(MavResult.DENIED,
+                              f"Takeoff denied: altitude {alt:g} m is not above home")
         if alt > alt_max:
-            return self._deny(DENIED, f"Takeoff denied: altitude {alt:g} m above the "
+            return self._deny(MavResult.DENIED, f"Takeoff denied: altitude {alt:g} m above the "
                                       f"{alt_max:g} m limit")
         if not self._armed:
-            return self._deny(DENIED, "Takeoff denied: not armed")
+            return self._deny(MavResult.DENIED, "Takeoff denied: not armed")
         if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_TAKEOFF):
             return self._ok("already taking off")
-        if self._landed != LANDED_ON_GROUND:
-            return self._deny(TEMPORARILY_REJECTED, "Takeoff denied: already flying")
+        if self._landed != MavLandedState.ON_GROUND:
+            return self._deny(MavResult.TEMPORARILY_REJECTED, "Takeoff denied: already flying")
         self._set_mode(MAIN_AUTO, SUB_AUTO_TAKEOFF)
-        self._landed = LANDED_TAKEOFF
+        self._landed = MavLandedState.TAKEOFF
         target_z = float(self._home[2]) + alt
         self._takeoff_target = np.array([self._p[0], self._p[1], target_z])
         pr = self._params
@@ -524,7 +518,7 @@ class Commander:
             self._takeoff_target = np.array([p[0], p[1], target_z])
             return Takeoff(p, target_z - p[2], t, pr.mpc_tko_speed, pr.mpc_acc_up_max, yaw)
         self._pending = plan
-        self._say(SEVERITY_INFO, f"Takeoff to {alt:.1f} m above home")
+        self._say(MavSeverity.INFO, f"Takeoff to {alt:.1f} m above home")
         return self._ok()
 
     def land(self) -> CommandResult:
@@ -533,7 +527,7 @@ class Commander:
 
     def _land_locked(self) -> CommandResult:
         if not self._armed:
-            return self._deny(TEMPORARILY_REJECTED, "Land denied: not armed")
+            return self._deny(MavResult.TEMPORARILY_REJECTED, "Land denied: not armed")
         if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_LAND):
             return self._ok("already landing")
         self._set_mode(MAIN_AUTO, SUB_AUTO_LAND)
@@ -544,7 +538,7 @@ class Commander:
             return Land(p1, t1, pr.mpc_land_speed, ground, pr.mpc_acc_down_max, yaw)
         self._land_t0 = math.inf  # set by the plan
         self._pending = self._then(land_from)
-        self._say(SEVERITY_INFO, "Landing at current position")
+        self._say(MavSeverity.INFO, "Landing at current position")
         return self._ok()
 
     def rtl(self) -> CommandResult:
@@ -553,11 +547,11 @@ class Commander:
 
     def _rtl_locked(self) -> CommandResult:
         if not self._armed:
-            return self._deny(TEMPORARILY_REJECTED, "RTL denied: not armed")
+            return self._deny(MavResult.TEMPORARILY_REJECTED, "RTL denied: not armed")
         if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_RTL):
             return self._ok("already returning")
-        if self._landed == LANDED_ON_GROUND:
-            return self._deny(TEMPORARILY_REJECTED, "RTL denied: landed")
+        if self._landed == MavLandedState.ON_GROUND:
+            return self._deny(MavResult.TEMPORARILY_REJECTED, "RTL denied: landed")
         self._set_mode(MAIN_AUTO, SUB_AUTO_RTL)
         pr, home = self._params, self._home.copy()
         cruise = self._cruise
@@ -579,7 +573,7 @@ class Commander:
             return Sequence(pieces)
         self._land_t0 = math.inf
         self._pending = plan
-        self._say(SEVERITY_INFO, f"RTL: return at {pr.rtl_return_alt:.1f} m above home")
+        self._say(MavSeverity.INFO, f"RTL: return at {pr.rtl_return_alt:.1f} m above home")
         return self._ok()
 
     def set_mode(self, main: int, sub: int = 0) -> CommandResult:
@@ -587,15 +581,16 @@ class Commander:
         with self._lock:
             try:
                 if not (math.isfinite(float(main)) and math.isfinite(float(sub))):
-                    return self._deny(DENIED, "Mode change denied: NaN")
+                    return self._deny(MavResult.DENIED, "Mode change denied: NaN")
                 main_i, sub_i = int(main), int(sub)
             except (TypeError, ValueError):
-                return self._deny(DENIED, f"Mode change denied: bad mode {main!r}.{sub!r}")
+                return self._deny(MavResult.DENIED,
+                                  f"Mode change denied: bad mode {main!r}.{sub!r}")
             if main_i in _UNSUPPORTED_MAIN:
-                return self._deny(UNSUPPORTED, f"Mode {_UNSUPPORTED_MAIN[main_i]} not supported "
-                                               "(no manual control input)")
+                return self._deny(MavResult.UNSUPPORTED, f"Mode {_UNSUPPORTED_MAIN[main_i]} not "
+                                                         "supported (no manual control input)")
             if (main_i, sub_i) not in MODE_NAMES:
-                return self._deny(UNSUPPORTED, f"Mode {main_i}.{sub_i} not supported")
+                return self._deny(MavResult.UNSUPPORTED, f"Mode {main_i}.{sub_i} not supported")
             if (main_i, sub_i) == (self._main, self._sub):
                 return self._ok("already in " + MODE_NAMES[(main_i, sub_i)])
             if main_i == MAIN_AUTO:
@@ -610,14 +605,15 @@ class Commander:
                 return self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
             if main_i == MAIN_OFFBOARD:
                 if not self._stream_ok():
-                    return self._deny(DENIED, "Offboard denied: no setpoint stream "
+                    return self._deny(MavResult.DENIED, "Offboard denied: no setpoint stream "
                                               f"(none within COM_OF_LOSS_T "
                                               f"{self._params.com_of_loss_t:g} s)")
                 self._set_mode(MAIN_OFFBOARD, 0)
                 self._sp_planned = None  # planned in update()
                 return self._ok()
             if sub_i == SUB_POSCTL_ORBIT:
-                return self._deny(DENIED, "Orbit mode: use DO_ORBIT (centre, radius, speed)")
+                return self._deny(MavResult.DENIED,
+                                  "Orbit mode: use DO_ORBIT (centre, radius, speed)")
             return self._hold_locked(MAIN_POSCTL, SUB_POSCTL_POSCTL)
 
     def _hold_locked(self, main: int, sub: int) -> CommandResult:
@@ -633,26 +629,26 @@ class Commander:
 
     def _mission_locked(self) -> CommandResult:
         if not self._mission:
-            return self._deny(DENIED, "Mission denied: no mission loaded")
+            return self._deny(MavResult.DENIED, "Mission denied: no mission loaded")
         if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
             return self._ok("mission already running")
         if not self._armed:
-            return self._deny(DENIED, "Mission denied: not armed")
+            return self._deny(MavResult.DENIED, "Mission denied: not armed")
         if self._mis_finished or self._mis_cur >= len(self._mission):
             self._mis_cur = 0
-        if self._landed == LANDED_ON_GROUND:
+        if self._landed == MavLandedState.ON_GROUND:
             nav = [it for it in self._mission[self._mis_cur:]
-                   if it.command != CMD_DO_CHANGE_SPEED]
-            if not nav or nav[0].command != CMD_NAV_TAKEOFF:
-                return self._deny(DENIED, "Mission denied: landed, and the mission does not "
-                                          "go on with a takeoff")
+                   if it.command != MavCmd.DO_CHANGE_SPEED]
+            if not nav or nav[0].command != MavCmd.NAV_TAKEOFF:
+                return self._deny(MavResult.DENIED, "Mission denied: landed, and the mission "
+                                                    "does not go on with a takeoff")
         self._set_mode(MAIN_AUTO, SUB_AUTO_MISSION)
         self._mis_run += 1
         self._mis_reached = []
         self._mis_finished = False
         self._mis_started = False
         self._mis_continue = False
-        self._say(SEVERITY_INFO, f"Mission started at item {self._mis_cur}")
+        self._say(MavSeverity.INFO, f"Mission started at item {self._mis_cur}")
         self._mis_step(self._t if self._t is not None else 0.0)
         return self._ok()
 
@@ -687,13 +683,13 @@ class Commander:
         self._mis_cur += 1
         if self._mis_cur >= len(self._mission):
             self._mis_finished = True
-            if it.command in (CMD_NAV_LAND, CMD_NAV_RETURN_TO_LAUNCH):
-                self._say(SEVERITY_INFO, "Mission finished")
+            if it.command in (MavCmd.NAV_LAND, MavCmd.NAV_RETURN_TO_LAUNCH):
+                self._say(MavSeverity.INFO, "Mission finished")
                 return
             self._mis_cur = len(self._mission) - 1
             if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
                 self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER)  # the reference holds its end point
-            self._say(SEVERITY_INFO, "Mission finished: holding")
+            self._say(MavSeverity.INFO, "Mission finished: holding")
 
     def _mis_point(self, it: MissionItem, here) -> np.ndarray:
         p = np.asarray(it.p_W if it.p_W is not None else [np.nan] * 3, dtype=float).reshape(3)
@@ -733,7 +729,7 @@ class Commander:
         pr = self._params
         cmd, prm = it.command, tuple(float(x) for x in it.params)
         self._mis_hold = 0.0
-        if cmd == CMD_DO_CHANGE_SPEED:
+        if cmd == MavCmd.DO_CHANGE_SPEED:
             s = prm[1]
             if s == -2.0:
                 self._cruise_override = None
@@ -741,20 +737,20 @@ class Commander:
                 self._cruise_override = min(s, pr.mpc_xy_vel_max)
             self._mis_seg_end = -math.inf  # done at once
             return True
-        if cmd == CMD_NAV_RETURN_TO_LAUNCH:
+        if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             self._mis_item_reached()
             self._rtl_locked()
             return False
-        if cmd == CMD_NAV_TAKEOFF:
+        if cmd == MavCmd.NAV_TAKEOFF:
             z = float(self._mis_point(it, self._p)[2])
-            if self._landed == LANDED_ON_GROUND:
+            if self._landed == MavLandedState.ON_GROUND:
                 def takeoff(t, p, v, a, j, yaw):
                     tk = Takeoff(p, z - p[2], t, pr.mpc_tko_speed, pr.mpc_acc_up_max, yaw)
                     self._mis_seg_end, self._mis_target = tk.t_end, tk.p1_W.copy()
                     return tk
-                self._landed = LANDED_TAKEOFF
+                self._landed = MavLandedState.TAKEOFF
                 self._pending = takeoff
-                self._say(SEVERITY_INFO, f"Mission takeoff to {z - self._home[2]:.1f} m "
+                self._say(MavSeverity.INFO, f"Mission takeoff to {z - self._home[2]:.1f} m "
                                          "above home")
                 return True
 
@@ -763,7 +759,7 @@ class Commander:
                 return self._mis_move(p1, target, t1, yaw), target
             self._pending = self._mis_plan(climb)
             return True
-        if cmd in (CMD_NAV_WAYPOINT, CMD_NAV_LOITER_TIME, CMD_NAV_DELAY):
+        if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_DELAY):
             self._mis_hold = max(0.0, prm[0])
 
             def fly(t1, p1, yaw):
@@ -771,12 +767,12 @@ class Commander:
                 return self._mis_move(p1, target, t1, yaw), target
             self._pending = self._mis_plan(fly)
             return True
-        if cmd == CMD_NAV_LOITER_TURNS:
+        if cmd == MavCmd.NAV_LOITER_TURNS:
             turns, radius = prm[0], prm[2]
             r = abs(radius)
             speed = min(self._cruise, math.sqrt(pr.mpc_acc_hor * r))
             if speed < self._cruise:
-                self._say(SEVERITY_WARNING, f"Mission circle: speed limited to {speed:.2f} m/s "
+                self._say(MavSeverity.WARNING, f"Mission circle: speed limited to {speed:.2f} m/s "
                                             "(MPC_ACC_HOR)")
             approach = self._cruise
             acc = min(pr.mpc_acc_hor, pr.mpc_acc_down_max)
@@ -788,7 +784,7 @@ class Commander:
                 return orb, orb.p_end_W
             self._pending = self._mis_plan(circle)
             return True
-        if cmd == CMD_NAV_LAND:
+        if cmd == MavCmd.NAV_LAND:
             ground = float(self._home[2])
 
             def land(t1, p1, yaw):
@@ -808,7 +804,7 @@ class Commander:
             self._land_t0 = math.inf  # set by the plan
             self._mis_seg_end = None
             self._pending = self._mis_plan(land, timed=False)
-            self._say(SEVERITY_INFO, "Mission: landing")
+            self._say(MavSeverity.INFO, "Mission: landing")
             return False  # reached on the landing (_landed_step)
         return False  # pragma: no cover - validated in _mission_locked
 
@@ -817,19 +813,19 @@ class Commander:
         there in AUTO.LOITER, at `speed` (None, NaN or <= 0: the cruise speed)."""
         with self._lock:
             if not self._flying():
-                return self._deny(TEMPORARILY_REJECTED, "Reposition denied: not flying")
+                return self._deny(MavResult.TEMPORARILY_REJECTED, "Reposition denied: not flying")
             p = np.asarray(p_W, dtype=float).reshape(3)
             if np.any(np.isinf(p)):
-                return self._deny(DENIED, f"Reposition denied: position {_fmt(p)}")
+                return self._deny(MavResult.DENIED, f"Reposition denied: position {_fmt(p)}")
             target = np.where(np.isnan(p), self._p, p)
             if target[2] < self._home[2]:
-                return self._deny(DENIED, f"Reposition denied: altitude {target[2]:.2f} m "
-                                          "below home")
+                return self._deny(MavResult.DENIED, f"Reposition denied: altitude "
+                                                    f"{target[2]:.2f} m below home")
             if speed is None or not speed > 0.0:  # None, NaN, -1
                 speed = self._cruise
             speed = float(speed)
             if speed > self._params.mpc_xy_vel_max:
-                return self._deny(DENIED, f"Reposition denied: speed {speed:g} m/s above "
+                return self._deny(MavResult.DENIED, f"Reposition denied: speed {speed:g} m/s above "
                                           f"MPC_XY_VEL_MAX {self._params.mpc_xy_vel_max:g}")
             if (self._goal is not None and self._main == MAIN_AUTO
                     and np.allclose(self._goal[0], target) and self._goal[1] == speed):
@@ -851,33 +847,33 @@ class Commander:
         else (centre) the current position / (speed) 1 m/s; a NaN radius needs an orbit."""
         with self._lock:
             if not self._flying():
-                return self._deny(TEMPORARILY_REJECTED, "Orbit denied: not flying")
+                return self._deny(MavResult.TEMPORARILY_REJECTED, "Orbit denied: not flying")
             cur = self._orbit
             c = np.asarray(center_W, dtype=float).reshape(3)
             c = np.where(np.isnan(c), cur[0] if cur else self._p, c)
             r, s = float(radius), float(speed)
             if math.isnan(r):
                 if cur is None:
-                    return self._deny(DENIED, "Orbit denied: radius NaN")
+                    return self._deny(MavResult.DENIED, "Orbit denied: radius NaN")
                 r = cur[1]
             if math.isnan(s):
                 s = abs(cur[2]) if cur else ORBIT_DEFAULT_SPEED_M_S
             if not (_finite(c) and math.isfinite(r) and math.isfinite(s)):
-                return self._deny(DENIED, "Orbit denied: infinite parameter")
+                return self._deny(MavResult.DENIED, "Orbit denied: infinite parameter")
             pr = self._params
             if not ORBIT_RADIUS_MIN_M <= abs(r) <= pr.mc_orbit_rad_max:
-                return self._deny(DENIED, f"Orbit denied: radius {abs(r):g} m outside "
+                return self._deny(MavResult.DENIED, f"Orbit denied: radius {abs(r):g} m outside "
                                           f"[{ORBIT_RADIUS_MIN_M:g}, MC_ORBIT_RAD_MAX "
                                           f"{pr.mc_orbit_rad_max:g}] m")
             if s == 0.0 or abs(s) > pr.mpc_xy_vel_max:
-                return self._deny(DENIED, f"Orbit denied: speed {abs(s):g} m/s outside "
+                return self._deny(MavResult.DENIED, f"Orbit denied: speed {abs(s):g} m/s outside "
                                           f"(0, MPC_XY_VEL_MAX {pr.mpc_xy_vel_max:g}] m/s")
             if s * s / abs(r) > pr.mpc_acc_hor:
-                return self._deny(DENIED, f"Orbit denied: centripetal acceleration "
+                return self._deny(MavResult.DENIED, f"Orbit denied: centripetal acceleration "
                                           f"{s * s / abs(r):.2f} m/s^2 above MPC_ACC_HOR "
                                           f"{pr.mpc_acc_hor:g}")
             if c[2] < self._home[2] + IN_AIR_Z_M:
-                return self._deny(DENIED, f"Orbit denied: altitude {c[2]:.2f} m too low")
+                return self._deny(MavResult.DENIED, f"Orbit denied: altitude {c[2]:.2f} m too low")
             signed_r = math.copysign(abs(r), r * s)  # > 0: clockwise
             new = (c.copy(), signed_r, abs(s))
             if (cur is not None and self._main == MAIN_POSCTL and np.allclose(cur[0], c)
@@ -902,16 +898,17 @@ class Commander:
         with self._lock:
             s = float(speed)
             if math.isnan(s):
-                return self._deny(DENIED, "Change speed denied: NaN")
+                return self._deny(MavResult.DENIED, "Change speed denied: NaN")
             if s == -1.0:
                 return self._ok("speed unchanged")
             if s == -2.0:
                 self._cruise_override = None
                 return self._ok(f"speed back to MPC_XY_CRUISE {self._params.mpc_xy_cruise:g}")
             if not s > 0.0:
-                return self._deny(DENIED, f"Change speed denied: {s:g} m/s is not positive")
+                return self._deny(MavResult.DENIED,
+                                  f"Change speed denied: {s:g} m/s is not positive")
             if s > self._params.mpc_xy_vel_max:
-                return self._deny(DENIED, f"Change speed denied: {s:g} m/s above "
+                return self._deny(MavResult.DENIED, f"Change speed denied: {s:g} m/s above "
                                           f"MPC_XY_VEL_MAX {self._params.mpc_xy_vel_max:g}")
             self._cruise_override = s
             goal = self._goal
@@ -957,7 +954,7 @@ class Commander:
                 self._set_mode(MAIN_POSCTL, SUB_POSCTL_POSCTL)  # PX4 COM_OBL_RC_ACT 0
                 self._failsafe = True
                 self._pending = self._hold_plan()
-                self._say(SEVERITY_CRITICAL, "Offboard setpoints lost: position hold")
+                self._say(MavSeverity.CRITICAL, "Offboard setpoints lost: position hold")
             if self._armed and (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
                 self._mis_step(t)
             if self._armed and self._pending is not None:
@@ -1009,24 +1006,24 @@ class Commander:
             busy = (self._main, self._sub) in ((MAIN_AUTO, SUB_AUTO_RTL), (MAIN_AUTO,
                                                                            SUB_AUTO_LAND))
             if act == 0 or not self._armed or not self._flying() or busy:
-                self._say(SEVERITY_CRITICAL, "Connection to ground station lost")
+                self._say(MavSeverity.CRITICAL, "Connection to ground station lost")
                 return
             self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
             self._failsafe = True
             names = {1: "hold", 2: "return", 3: "land"}
             if act in (2, 3):
                 self._dll_action_t = t + pr.com_fail_act_t
-                self._say(SEVERITY_CRITICAL, f"Connection to ground station lost: holding, "
+                self._say(MavSeverity.CRITICAL, f"Connection to ground station lost: holding, "
                                              f"{names[act]} in {pr.com_fail_act_t:g} s")
             else:
-                self._say(SEVERITY_CRITICAL, "Connection to ground station lost: holding")
+                self._say(MavSeverity.CRITICAL, "Connection to ground station lost: holding")
         if self._dll_action_t is not None and t >= self._dll_action_t:
             self._dll_action_t = None
             act = int(pr.nav_dll_act)
             res = self._rtl_locked() if act == 2 else self._land_locked()
             if res.accepted:
                 self._failsafe = True
-                self._say(SEVERITY_CRITICAL, "Failsafe: ground station lost, "
+                self._say(MavSeverity.CRITICAL, "Failsafe: ground station lost, "
                                              f"{'returning' if act == 2 else 'landing'}")
 
     def _offboard_step(self, t: float) -> None:
@@ -1051,7 +1048,7 @@ class Commander:
 
     def _landed_step(self, t: float) -> None:
         if not self._armed:
-            self._landed = LANDED_ON_GROUND
+            self._landed = MavLandedState.ON_GROUND
             return
         dz = float(self._p[2] - self._home[2])
         cond = dz <= LAND_Z_TOL_M and float(np.linalg.norm(self._v)) < LAND_V_TOL_M_S
@@ -1063,48 +1060,48 @@ class Commander:
         landed_for = 0.0 if self._land_cond_since is None else t - self._land_cond_since
         detected = cond and landed_for >= self._params.lndmc_trig_time
         mode = (self._main, self._sub)
-        if mode == (MAIN_AUTO, SUB_AUTO_MISSION) and self._landed == LANDED_TAKEOFF:
+        if mode == (MAIN_AUTO, SUB_AUTO_MISSION) and self._landed == MavLandedState.TAKEOFF:
             if dz > IN_AIR_Z_M:  # a mission takeoff: in the air once clear of the ground
-                self._landed = LANDED_IN_AIR
+                self._landed = MavLandedState.IN_AIR
             return
         if mode == (MAIN_AUTO, SUB_AUTO_TAKEOFF):
-            self._landed = LANDED_TAKEOFF
+            self._landed = MavLandedState.TAKEOFF
             tgt = self._takeoff_target
             if (self._traj is not None and t >= getattr(self._traj, "t_end", math.inf)
                     and tgt is not None and np.linalg.norm(self._p - tgt) < TAKEOFF_DONE_M
                     and np.linalg.norm(self._v) < TAKEOFF_DONE_V_M_S):
                 self._main, self._sub = MAIN_AUTO, SUB_AUTO_LOITER  # keeps the trajectory
-                self._landed = LANDED_IN_AIR
-                self._say(SEVERITY_INFO, "Takeoff complete: holding")
+                self._landed = MavLandedState.IN_AIR
+                self._say(MavSeverity.INFO, "Takeoff complete: holding")
             return
         landing = (mode in ((MAIN_AUTO, SUB_AUTO_LAND), (MAIN_AUTO, SUB_AUTO_RTL),
                             (MAIN_AUTO, SUB_AUTO_MISSION))
                    and self._land_t0 is not None and t >= self._land_t0)
         if landing:
             if detected:
-                self._say(SEVERITY_INFO, "Landing detected")
+                self._say(MavSeverity.INFO, "Landing detected")
                 if (mode == (MAIN_AUTO, SUB_AUTO_MISSION)
                         and self._mis_cur < len(self._mission)
-                        and self._mission[self._mis_cur].command == CMD_NAV_LAND):
+                        and self._mission[self._mis_cur].command == MavCmd.NAV_LAND):
                     self._mis_item_reached()
                 self._disarm_locked("Disarmed by landing")
                 return
-            if self._landed != LANDED_ON_GROUND or not cond:
-                self._landed = LANDED_LANDING
+            if self._landed != MavLandedState.ON_GROUND or not cond:
+                self._landed = MavLandedState.LANDING
             return
-        if self._landed in (LANDED_ON_GROUND, LANDED_TAKEOFF) and dz > IN_AIR_Z_M:
-            self._landed = LANDED_IN_AIR
-        elif self._landed == LANDED_TAKEOFF:
-            self._landed = LANDED_IN_AIR
-        elif self._landed in (LANDED_IN_AIR, LANDED_LANDING) and detected:
-            self._landed = LANDED_ON_GROUND
-            self._say(SEVERITY_INFO, "Landing detected")
+        if self._landed in (MavLandedState.ON_GROUND, MavLandedState.TAKEOFF) and dz > IN_AIR_Z_M:
+            self._landed = MavLandedState.IN_AIR
+        elif self._landed == MavLandedState.TAKEOFF:
+            self._landed = MavLandedState.IN_AIR
+        elif self._landed in (MavLandedState.IN_AIR, MavLandedState.LANDING) and detected:
+            self._landed = MavLandedState.ON_GROUND
+            self._say(MavSeverity.INFO, "Landing detected")
 
     # -- telemetry -----------------------------------------------------------------
     def snapshot(self) -> CommanderState:
         with self._lock:
-            status = (MAV_STATE_STANDBY if not self._armed
-                      else MAV_STATE_CRITICAL if self._failsafe else MAV_STATE_ACTIVE)
+            status = (MavState.STANDBY if not self._armed
+                      else MavState.CRITICAL if self._failsafe else MavState.ACTIVE)
             orbit = None
             if self._orbit is not None:
                 orbit = (self._orbit[0].copy(), self._orbit[1], self._orbit[2])

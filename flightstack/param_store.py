@@ -56,11 +56,8 @@ from typing import Any
 
 import numpy as np
 
+from protocols.mavlink_enums import MavParamType
 from protocols.schema import ConfigError
-
-#: MAV_PARAM_TYPE values (common.xml)
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
 
 MAX_NAME_LEN = 16  # PARAM_VALUE.param_id is char[16]
 
@@ -132,7 +129,7 @@ class ParamInfo:
 
     @property
     def mav_type(self) -> int:
-        return MAV_PARAM_TYPE_REAL32 if self.kind is float else MAV_PARAM_TYPE_INT32
+        return MavParamType.REAL32 if self.kind is float else MavParamType.INT32
 
 
 def _unit_token(unit: str) -> str:
@@ -368,8 +365,8 @@ class ParamStore:
         info = self.info(name)
         v = self._raw(self._params, info)
         if info.kind is float:
-            return float(v), MAV_PARAM_TYPE_REAL32
-        return int_to_wire(int(v)), MAV_PARAM_TYPE_INT32
+            return float(v), MavParamType.REAL32
+        return int_to_wire(int(v)), MavParamType.INT32
 
     def from_wire(self, name: str, param_value: float, param_type: int) -> float:
         """The value a PARAM_SET carries for ``name``, as a plain number.
@@ -377,7 +374,7 @@ class ParamStore:
         The sender's ``param_type`` says how the float field is to be read:
         INT32 (and the other integer types) bytewise, REAL32 as a float32.
         """
-        if param_type == MAV_PARAM_TYPE_REAL32:
+        if param_type == MavParamType.REAL32:
             return float32_decimal(float(param_value))
         if param_type in (1, 2, 3, 4, 5, 6):  # UINT8..INT32, bytewise in the low bytes
             return float(int_from_wire(float(param_value), param_type))
@@ -394,7 +391,7 @@ def int_to_wire(v: int) -> float:
     return struct.unpack("<f", struct.pack("<i", int(v)))[0]
 
 
-def int_from_wire(f: float, param_type: int = MAV_PARAM_TYPE_INT32) -> int:
+def int_from_wire(f: float, param_type: int = MavParamType.INT32) -> int:
     raw = struct.pack("<f", f)
     fmt = {1: "<B3x", 2: "<b3x", 3: "<H2x", 4: "<h2x", 5: "<I", 6: "<i"}[param_type]
     return struct.unpack(fmt, raw)[0]

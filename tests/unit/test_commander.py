@@ -17,17 +17,11 @@ import numpy as np
 import pytest
 
 from flightstack import commander as cm
-from flightstack.commander import (
-    DENIED,
-    MAV_RESULT_ACCEPTED,
-    TEMPORARILY_REJECTED,
-    UNSUPPORTED,
-    Commander,
-    custom_mode,
-)
+from flightstack.commander import Commander, custom_mode
 from flightstack.control.types import Measurement
 from flightstack.params import load_params
 from flightstack.trajectory import Hover
+from protocols.mavlink_enums import MavCmd, MavLandedState, MavResult, MavState
 
 PARAMS = load_params()
 Q_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -72,8 +66,8 @@ def _flying(alt: float = 2.0):
     cmd = _commander()
     veh = KinematicVehicle(cmd)
     veh.run(0.05)
-    assert cmd.arm(True).result == MAV_RESULT_ACCEPTED
-    assert cmd.takeoff(alt).result == MAV_RESULT_ACCEPTED
+    assert cmd.arm(True).result == MavResult.ACCEPTED
+    assert cmd.takeoff(alt).result == MavResult.ACCEPTED
     assert veh.run(10.0, until=lambda v: cmd.snapshot().mode_name == "AUTO.LOITER")
     return cmd, veh
 
@@ -96,7 +90,7 @@ def test_disarmed_on_the_ground_outputs_a_hover_and_standby():
     np.testing.assert_allclose(out.trajectory.p_W, [0.3, -0.2, 0.0])
     assert sum(o.trajectory_changed for o in veh.outputs) == 1  # not rebuilt every sample
     s = cmd.snapshot()
-    assert s.system_status == cm.MAV_STATE_STANDBY and s.landed_state == cm.LANDED_ON_GROUND
+    assert s.system_status == MavState.STANDBY and s.landed_state == MavLandedState.ON_GROUND
     assert s.custom_mode == custom_mode(3, 0) and s.base_mode & 128 == 0
     assert s.armable
 
@@ -104,16 +98,16 @@ def test_disarmed_on_the_ground_outputs_a_hover_and_standby():
 def test_arm_requires_a_measurement_and_the_ground():
     cmd = _commander()
     r = cmd.arm(True)
-    assert r.result == TEMPORARILY_REJECTED and "measurement" in r.text
-    assert cmd.arm(True, force=True).result == TEMPORARILY_REJECTED  # not even forced
+    assert r.result == MavResult.TEMPORARILY_REJECTED and "measurement" in r.text
+    assert cmd.arm(True, force=True).result == MavResult.TEMPORARILY_REJECTED  # not even forced
     assert not cmd.snapshot().armable
     veh = KinematicVehicle(cmd, p0=(0.0, 0.0, 1.5))  # not on the ground
     veh.run(0.02)
     assert not cmd.snapshot().armable
     r = cmd.arm(True)
-    assert r.result == TEMPORARILY_REJECTED and "not landed" in r.text
+    assert r.result == MavResult.TEMPORARILY_REJECTED and "not landed" in r.text
     assert cmd.arm(True, force=True).accepted
-    assert cmd.snapshot().landed_state == cm.LANDED_IN_AIR
+    assert cmd.snapshot().landed_state == MavLandedState.IN_AIR
     assert cmd.arm(True).accepted  # already armed: answered, nothing done
     texts = [x.text for x in cmd.pop_texts()]
     assert any("Arming denied" in x for x in texts) and cmd.pop_texts() == []
@@ -124,12 +118,12 @@ def test_takeoff_refusals():
     veh = KinematicVehicle(cmd)
     veh.run(0.02)
     r = cmd.takeoff(2.0)
-    assert r.result == DENIED and "not armed" in r.text
+    assert r.result == MavResult.DENIED and "not armed" in r.text
     cmd.arm(True)
     for alt, why in ((-1.0, "not above home"), (0.0, "not above home"),
                      (500.0, "limit"), (math.inf, "altitude")):
         r = cmd.takeoff(alt)
-        assert r.result == DENIED and why in r.text, (alt, r)
+        assert r.result == MavResult.DENIED and why in r.text, (alt, r)
     assert cmd.snapshot().mode_name == "POSCTL"
 
 
@@ -141,7 +135,7 @@ def test_takeoff_to_the_default_altitude_then_loiter_and_no_restart():
     veh.run(0.1)
     assert cmd.takeoff(float("nan")).accepted  # MAVSDK's NaN: MIS_TAKEOFF_ALT
     veh.run(0.5)
-    assert cmd.snapshot().landed_state == cm.LANDED_TAKEOFF
+    assert cmd.snapshot().landed_state == MavLandedState.TAKEOFF
     traj = veh.traj
     r = cmd.takeoff(3.0)
     assert r.accepted and "already" in r.text
@@ -151,15 +145,15 @@ def test_takeoff_to_the_default_altitude_then_loiter_and_no_restart():
     assert veh.run(10.0, until=lambda v: cmd.snapshot().mode_name == "AUTO.LOITER")
     assert abs(veh.p[2] - 3.0) < 0.1
     s = cmd.snapshot()
-    assert s.landed_state == cm.LANDED_IN_AIR and s.custom_mode == custom_mode(4, 3)
-    assert s.base_mode == 1 | 4 | 8 | 16 | 128 and s.system_status == cm.MAV_STATE_ACTIVE
-    assert cmd.takeoff(4.0).result == TEMPORARILY_REJECTED  # already flying
+    assert s.landed_state == MavLandedState.IN_AIR and s.custom_mode == custom_mode(4, 3)
+    assert s.base_mode == 1 | 4 | 8 | 16 | 128 and s.system_status == MavState.ACTIVE
+    assert cmd.takeoff(4.0).result == MavResult.TEMPORARILY_REJECTED  # already flying
 
 
 def test_disarm_in_air_is_denied_unless_forced():
     cmd, veh = _flying()
     r = cmd.arm(False)
-    assert r.result == DENIED and "not landed" in r.text
+    assert r.result == MavResult.DENIED and "not landed" in r.text
     assert cmd.snapshot().armed
     assert cmd.arm(False, force=True).accepted
     veh.run(0.01)
@@ -174,10 +168,10 @@ def test_land_disarms_on_the_ground_and_duplicates_do_not_restart():
     assert cmd.land().accepted and cmd.set_mode(4, 6).accepted
     veh.run(0.1)
     assert veh.traj is traj
-    assert cmd.snapshot().landed_state == cm.LANDED_LANDING
+    assert cmd.snapshot().landed_state == MavLandedState.LANDING
     assert veh.run(10.0, until=lambda v: not cmd.snapshot().armed)
     s = cmd.snapshot()
-    assert s.landed_state == cm.LANDED_ON_GROUND and s.system_status == cm.MAV_STATE_STANDBY
+    assert s.landed_state == MavLandedState.ON_GROUND and s.system_status == MavState.STANDBY
     assert veh.p[2] == 0.0
     texts = [x.text for x in cmd.pop_texts()]
     assert "Landing detected" in texts and "Disarmed by landing" in texts
@@ -198,21 +192,21 @@ def test_rtl_climbs_returns_lands_and_disarms():
     assert veh.run(40.0, until=done)
     assert z_max[0] == pytest.approx(PARAMS.commander.rtl_return_alt, abs=1e-3)
     np.testing.assert_allclose(veh.p, [0.0, 0.0, 0.0], atol=1e-6)
-    assert cmd.rtl().result == TEMPORARILY_REJECTED  # not armed
+    assert cmd.rtl().result == MavResult.TEMPORARILY_REJECTED  # not armed
 
 
 def test_orbit_refusals_and_acceptance():
     cmd, veh = _flying()
     cp = PARAMS.commander
     r = cmd.orbit([0.0, 0.0, 2.0], cp.mc_orbit_rad_max + 1.0, 1.0)
-    assert r.result == DENIED and "MC_ORBIT_RAD_MAX" in r.text
-    assert cmd.orbit([0.0, 0.0, 2.0], 0.5, 1.0).result == DENIED  # below PX4's 1 m
+    assert r.result == MavResult.DENIED and "MC_ORBIT_RAD_MAX" in r.text
+    assert cmd.orbit([0.0, 0.0, 2.0], 0.5, 1.0).result == MavResult.DENIED  # below PX4's 1 m
     r = cmd.orbit([0.0, 0.0, 2.0], 2.0, cp.mpc_xy_vel_max + 1.0)
-    assert r.result == DENIED and "MPC_XY_VEL_MAX" in r.text
+    assert r.result == MavResult.DENIED and "MPC_XY_VEL_MAX" in r.text
     r = cmd.orbit([0.0, 0.0, 2.0], 1.0, 2.0)  # 4 m/s^2 centripetal
-    assert r.result == DENIED and "centripetal" in r.text
+    assert r.result == MavResult.DENIED and "centripetal" in r.text
     r = cmd.orbit([0.0, 0.0, 2.0], float("nan"), 1.0)
-    assert r.result == DENIED and "NaN" in r.text
+    assert r.result == MavResult.DENIED and "NaN" in r.text
     assert cmd.snapshot().mode_name == "AUTO.LOITER"
     assert cmd.orbit([2.0, 0.0, float("nan")], 2.0, 1.5).accepted  # NaN altitude: current
     s = cmd.snapshot()
@@ -234,18 +228,18 @@ def test_orbit_and_reposition_need_the_air():
     veh = KinematicVehicle(cmd)
     veh.run(0.02)
     cmd.arm(True)
-    assert cmd.orbit([0.0, 0.0, 2.0], 2.0, 1.0).result == TEMPORARILY_REJECTED
-    assert cmd.reposition([1.0, 0.0, 2.0]).result == TEMPORARILY_REJECTED
-    assert cmd.rtl().result == TEMPORARILY_REJECTED
+    assert cmd.orbit([0.0, 0.0, 2.0], 2.0, 1.0).result == MavResult.TEMPORARILY_REJECTED
+    assert cmd.reposition([1.0, 0.0, 2.0]).result == MavResult.TEMPORARILY_REJECTED
+    assert cmd.rtl().result == MavResult.TEMPORARILY_REJECTED
 
 
 def test_change_speed_and_reposition():
     cmd, veh = _flying()
     cp = PARAMS.commander
     r = cmd.change_speed(cp.mpc_xy_vel_max + 0.5)
-    assert r.result == DENIED and "MPC_XY_VEL_MAX" in r.text
-    assert cmd.change_speed(float("nan")).result == DENIED
-    assert cmd.change_speed(0.0).result == DENIED
+    assert r.result == MavResult.DENIED and "MPC_XY_VEL_MAX" in r.text
+    assert cmd.change_speed(float("nan")).result == MavResult.DENIED
+    assert cmd.change_speed(0.0).result == MavResult.DENIED
     assert cmd.change_speed(-1.0).accepted  # no change
     assert cmd.snapshot().cruise_speed == cp.mpc_xy_cruise
     assert cmd.change_speed(1.0).accepted and cmd.snapshot().cruise_speed == 1.0
@@ -258,8 +252,8 @@ def test_change_speed_and_reposition():
     assert cmd.snapshot().mode_name == "AUTO.LOITER"
     assert cmd.change_speed(-2.0).accepted
     assert cmd.snapshot().cruise_speed == cp.mpc_xy_cruise
-    assert cmd.reposition([0.0, 0.0, 2.0], speed=cp.mpc_xy_vel_max * 2).result == DENIED
-    assert cmd.reposition([0.0, 0.0, -1.0]).result == DENIED
+    assert cmd.reposition([0.0, 0.0, 2.0], speed=cp.mpc_xy_vel_max * 2).result == MavResult.DENIED
+    assert cmd.reposition([0.0, 0.0, -1.0]).result == MavResult.DENIED
 
 
 def test_the_same_speed_again_does_not_replan_a_reposition():
@@ -286,19 +280,20 @@ def test_mode_refusals():
     cmd, veh = _flying()
     cmd.pop_texts()
     r = cmd.set_mode(cm.MAIN_OFFBOARD, 0)
-    assert r.result == DENIED and "setpoint" in r.text
+    assert r.result == MavResult.DENIED and "setpoint" in r.text
     r = cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_MISSION)
-    assert r.result == DENIED and "no mission" in r.text
+    assert r.result == MavResult.DENIED and "no mission" in r.text
     r = cmd.set_mission(["item"])  # not a mission item: refused, nothing stored
-    assert r.result == DENIED and "not a supported mission item" in r.text
+    assert r.result == MavResult.DENIED and "not a supported mission item" in r.text
     r = cmd.set_mode(cm.MAIN_AUTO, cm.SUB_AUTO_MISSION)
-    assert r.result == DENIED and "no mission" in r.text
-    assert cmd.mission_start().result == DENIED
+    assert r.result == MavResult.DENIED and "no mission" in r.text
+    assert cmd.mission_start().result == MavResult.DENIED
     for main, sub in ((cm.MAIN_MANUAL, 0), (cm.MAIN_ACRO, 0), (cm.MAIN_STABILIZED, 0),
                       (cm.MAIN_ALTCTL, 0), (9, 0), (4, 9), (4, cm.SUB_AUTO_READY)):
-        assert cmd.set_mode(main, sub).result == UNSUPPORTED, (main, sub)
-    assert cmd.set_mode(float("nan"), 0).result == DENIED
-    assert cmd.set_mode(cm.MAIN_POSCTL, cm.SUB_POSCTL_ORBIT).result == DENIED  # needs DO_ORBIT
+        assert cmd.set_mode(main, sub).result == MavResult.UNSUPPORTED, (main, sub)
+    assert cmd.set_mode(float("nan"), 0).result == MavResult.DENIED
+    # POSCTL.ORBIT needs DO_ORBIT
+    assert cmd.set_mode(cm.MAIN_POSCTL, cm.SUB_POSCTL_ORBIT).result == MavResult.DENIED
     assert cmd.snapshot().mode_name == "AUTO.LOITER"  # all refused: unchanged
     texts = cmd.pop_texts()
     assert len(texts) >= 12 and all(x.severity in (2, 4) for x in texts)
@@ -310,16 +305,16 @@ def test_infinite_values_are_refused_not_read_as_unset():
     """NaN means "unset" in the commander's requests; ±inf is refused (issue 15)."""
     cmd, veh = _flying()
     inf, nan = math.inf, math.nan
-    item = cm.MissionItem(0, cm.CMD_NAV_WAYPOINT, (0.0, 0.0, 0.0, nan), np.array([inf, 0, 2]))
+    item = cm.MissionItem(0, MavCmd.NAV_WAYPOINT, (0.0, 0.0, 0.0, nan), np.array([inf, 0, 2]))
     r = cmd.set_mission([item])
-    assert r.result == DENIED and "infinite" in r.text
+    assert r.result == MavResult.DENIED and "infinite" in r.text
     r = cmd.set_mission([dataclasses.replace(item, p_W=np.array([nan, nan, 2.0]),
                                              params=(inf, 0.0, 0.0, 0.0))])
-    assert r.result == DENIED and cmd.mission_progress().count == 0
+    assert r.result == MavResult.DENIED and cmd.mission_progress().count == 0
     assert cmd.set_mission([dataclasses.replace(item, p_W=np.array([nan, nan, 3.0]))]).accepted
-    assert cmd.reposition([nan, -inf, 2.0]).result == DENIED
-    assert cmd.orbit([inf, 0.0, 2.0], 2.0, 1.0).result == DENIED
-    assert cmd.takeoff(inf).result == DENIED
+    assert cmd.reposition([nan, -inf, 2.0]).result == MavResult.DENIED
+    assert cmd.orbit([inf, 0.0, 2.0], 2.0, 1.0).result == MavResult.DENIED
+    assert cmd.takeoff(inf).result == MavResult.DENIED
     assert cmd.snapshot().mode_name == "AUTO.LOITER"
     # an offboard setpoint with an inf is dropped, not taken as "velocity only" / "keep yaw"
     for p, v, yaw in (([inf, 0.0, 2.0], [0.5, 0.0, 0.0], 0.0), (None, [0.5, -inf, 0.0], 0.0),
@@ -351,7 +346,7 @@ def test_offboard_follows_setpoints_and_falls_back_to_hold():
     assert veh.run(3.0, until=lambda v: cmd.snapshot().mode_name == "POSCTL")
     assert veh.t - t_stop == pytest.approx(PARAMS.commander.com_of_loss_t, abs=0.01)
     s = cmd.snapshot()
-    assert s.failsafe and s.system_status == cm.MAV_STATE_CRITICAL
+    assert s.failsafe and s.system_status == MavState.CRITICAL
     veh.run(2.0)
     np.testing.assert_allclose(veh.v, 0.0, atol=1e-9)
     assert any("Offboard" in x.text for x in cmd.pop_texts())
@@ -446,7 +441,7 @@ def test_requests_from_another_thread_while_updating():
     finally:
         stop.set()
         th.join()
-    assert results and set(results) == {MAV_RESULT_ACCEPTED}
+    assert results and set(results) == {MavResult.ACCEPTED}
     assert np.all(np.isfinite(veh.p))
 
 
@@ -491,7 +486,7 @@ def test_closed_loop_takeoff_orbit_land():
         return until is None
 
     fly(0.2)
-    assert cmd.takeoff(2.0).result == DENIED  # disarmed
+    assert cmd.takeoff(2.0).result == MavResult.DENIED  # disarmed
     assert cmd.arm(True).accepted
     fly(0.3)
     assert cmd.takeoff(2.0).accepted
@@ -506,7 +501,7 @@ def test_closed_loop_takeoff_orbit_land():
     assert fly(8.0, until=lambda: not cmd.snapshot().armed)
     fly(0.2)
     s = cmd.snapshot()
-    assert not s.armed and s.landed_state == cm.LANDED_ON_GROUND
+    assert not s.armed and s.landed_state == MavLandedState.ON_GROUND
     assert sim.on_ground and np.linalg.norm(sim.truth().v_W) < 0.05
     L = np.array(log)
     err = np.linalg.norm(L[:, 1:4] - L[:, 4:7], axis=1)

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 
 from flightstack import gcs as G
-from flightstack.param_store import MAV_PARAM_TYPE_INT32, ParamStore, int_from_wire, int_to_wire
+from flightstack.param_store import ParamStore, int_from_wire, int_to_wire
 from flightstack.params import load_params
 from protocols import frames, px4
 from protocols import mavlink as mav
+from protocols.mavlink_enums import MavParamType
 
 os.environ["MAVLINK20"] = "1"
 os.environ["MAVLINK_DIALECT"] = "common"
@@ -637,7 +638,7 @@ def test_param_request_read_by_name_and_index(rig):
     i = rig.store.index("NMPC_NODES")
     c.mav.param_request_read_send(1, 1, b"", i)
     m = recv(c, "PARAM_VALUE", 1.0)
-    assert m.param_id == "NMPC_NODES" and m.param_type == MAV_PARAM_TYPE_INT32
+    assert m.param_id == "NMPC_NODES" and m.param_type == MavParamType.INT32
     assert int_from_wire(m.param_value) == 20
     c.mav.param_request_read_send(1, 1, b"NO_SUCH", -1)
     assert recv(c, "PARAM_VALUE", 0.3) is None
@@ -658,11 +659,11 @@ def test_param_set_in_range_and_refused(rig):
     txt = recv(c, "STATUSTEXT", 1.0)  # the value is the answer, the reason follows
     assert "VEH_MASS" in txt.text and "maximum" in txt.text
     # integers bytewise; read-only structure refused with the reason
-    c.mav.param_set_send(1, 1, b"NMPC_CLD_ST_IT", int_to_wire(7), MAV_PARAM_TYPE_INT32)
+    c.mav.param_set_send(1, 1, b"NMPC_CLD_ST_IT", int_to_wire(7), MavParamType.INT32)
     m = recv(c, "PARAM_VALUE", 1.0, lambda m: m.param_id == "NMPC_CLD_ST_IT")
     assert int_from_wire(m.param_value) == 7 and rig.store.current().nmpc.cold_start_iterations == 7
     drain(c)
-    c.mav.param_set_send(1, 1, b"NMPC_NODES", int_to_wire(30), MAV_PARAM_TYPE_INT32)
+    c.mav.param_set_send(1, 1, b"NMPC_NODES", int_to_wire(30), MavParamType.INT32)
     m = recv(c, "PARAM_VALUE", 1.0, lambda m: m.param_id == "NMPC_NODES")
     assert int_from_wire(m.param_value) == 20
     assert "restart" in recv(c, "STATUSTEXT", 1.0).text

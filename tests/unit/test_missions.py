@@ -20,6 +20,7 @@ from flightstack.param_store import ParamStore
 from flightstack.params import load_params
 from protocols import frames
 from protocols import mavlink as mav
+from protocols.mavlink_enums import MavLandedState, MavResult
 
 M = mav.mavlink
 PARAMS = load_params()
@@ -388,7 +389,7 @@ def test_mission_execution_kinematic_waypoint_hold_loiter_rtl():
     cmd.set_mission(items[1:])
     cmd.arm(True)
     r = cmd.mission_start()
-    assert r.result == cm.DENIED and "takeoff" in r.text  # landed, no takeoff item
+    assert r.result == MavResult.DENIED and "takeoff" in r.text  # landed, no takeoff item
     cmd.set_mission(items)
     assert cmd.mission_start().accepted
     assert cmd.snapshot().mode_name == "AUTO.MISSION"
@@ -565,7 +566,7 @@ def test_closed_loop_mission_takeoff_speed_circle_land():
         gcs.close()
         api.close()
     s = cmd.snapshot()
-    assert not s.armed and s.landed_state == cm.LANDED_ON_GROUND
+    assert not s.armed and s.landed_state == MavLandedState.ON_GROUND
     assert sim.on_ground and np.linalg.norm(sim.truth().v_W) < 0.05
     pg = cmd.mission_progress()
     assert pg.reached == (0, 1, 2, 3) and pg.finished

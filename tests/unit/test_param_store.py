@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 
 from flightstack.param_store import (
-    MAV_PARAM_TYPE_INT32,
-    MAV_PARAM_TYPE_REAL32,
     ParamStore,
     float32_decimal,
     int_from_wire,
@@ -17,6 +15,7 @@ from flightstack.param_store import (
     mavlink_name,
 )
 from flightstack.params import load_params
+from protocols.mavlink_enums import MavParamType
 from protocols.schema import ConfigError, param
 
 
@@ -99,7 +98,7 @@ def test_px4_section_uses_field_names_and_unknown_sections_get_4_letters():
     s = ParamStore(P(Cmd(2.5, 10, (0.5, 1.0)), Odd(0.1)))
     assert s.names() == ["MIS_TAKEOFF_ALT", "COM_DL_LOSS_T", "NAV_ACC_RAD0", "NAV_ACC_RAD1",
                          "MYBL_GAIN"]
-    assert s.info("COM_DL_LOSS_T").mav_type == MAV_PARAM_TYPE_INT32
+    assert s.info("COM_DL_LOSS_T").mav_type == MavParamType.INT32
     assert s.set("MIS_TAKEOFF_ALT", 3.0)[0] and s.current().commander.mis_takeoff_alt == 3.0
 
 
@@ -202,28 +201,28 @@ def test_concurrent_sets_are_all_applied(store):
 
 def test_types_and_bytewise_int_encoding(store):
     value, ptype = store.to_wire("VEH_MASS")
-    assert ptype == MAV_PARAM_TYPE_REAL32 and value == pytest.approx(1.9)
+    assert ptype == MavParamType.REAL32 and value == pytest.approx(1.9)
     value, ptype = store.to_wire("NMPC_NODES")
-    assert ptype == MAV_PARAM_TYPE_INT32
+    assert ptype == MavParamType.INT32
     assert struct.pack("<f", value) == struct.pack("<i", 20)  # the int's bytes, not 20.0
-    assert store.to_wire("NMPC_CODEGEN")[1] == MAV_PARAM_TYPE_INT32
+    assert store.to_wire("NMPC_CODEGEN")[1] == MavParamType.INT32
     assert int_from_wire(store.to_wire("NMPC_CODEGEN")[0]) == 1
     for v in (0, 1, 20, 300, -1, -1000, 2**31 - 1):
         assert int_from_wire(int_to_wire(v)) == v
     # through a float32 field as pymavlink packs it
     f32 = struct.unpack("<f", struct.pack("<f", int_to_wire(-7)))[0]
-    assert store.from_wire("NMPC_CLD_ST_IT", f32, MAV_PARAM_TYPE_INT32) == -7.0
+    assert store.from_wire("NMPC_CLD_ST_IT", f32, MavParamType.INT32) == -7.0
 
 
 def test_float32_values_from_the_wire_become_their_short_decimal(store):
     f32 = float(np.float32(0.28))
     assert f32 != 0.28 and float32_decimal(f32) == 0.28
-    assert store.from_wire("NMPC_R_T", f32, MAV_PARAM_TYPE_REAL32) == 0.28
+    assert store.from_wire("NMPC_R_T", f32, MavParamType.REAL32) == 0.28
     # a client's float32 "max" is accepted at the bound
     f32max = float(np.float32(0.2))
     assert f32max > 0.2
     assert store.set("VEH_C_TAU", store.from_wire("VEH_C_TAU", f32max,
-                                                  MAV_PARAM_TYPE_REAL32))[0]
+                                                  MavParamType.REAL32))[0]
     with pytest.raises(ValueError):
         store.from_wire("VEH_MASS", 1.0, 10)  # REAL64 is not supported
 
