@@ -171,6 +171,25 @@ class Allocator:
             return self._output_floats(u, w, status)
         return self._output(u, np.asarray(w, dtype=float), status)
 
+    def summary(self, solved: tuple) -> tuple:
+        """(u, wrench_unallocated, saturated) of a :meth:`solve` result: the allocation's
+        fields of the status record, as float and bool lists on the float path (the
+        usual sample: the flight stack's 500 Hz path, no arrays) and otherwise as the
+        arrays of :meth:`output`. Equal values either way."""
+        u, w, status = solved
+        if type(u) is not list:
+            al = self._output(u, np.asarray(w, dtype=float), status)
+            return al.u, al.wrench_unallocated, al.saturated
+        ach = self._achieved(u)
+        lo, hi = self.f_min + SAT_TOL_N, self.f_max - SAT_TOL_N
+        return (u, [a - b for a, b in zip(w, ach, strict=True)],
+                [x <= lo or x >= hi for x in u])
+
+    def _achieved(self, u: list[float]) -> list[float]:
+        """G u on float lists (a 4x4 product)."""
+        u0, u1, u2, u3 = u
+        return [g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 for g0, g1, g2, g3 in self._G_list]
+
     def _solve_qp(self, w: np.ndarray) -> tuple[np.ndarray, int]:
         try:
             self._solver.update(q=-2.0 * (self._K_b @ w))  # q = -2 G^T Q_f w
@@ -232,8 +251,7 @@ class Allocator:
 
     def _output_floats(self, ul: list[float], wl: list[float], status: int) -> AllocationOutput:
         """_output for float lists (the usual sample: the unconstrained optimum)."""
-        u0, u1, u2, u3 = ul
-        ach = [g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 for g0, g1, g2, g3 in self._G_list]
+        ach = self._achieved(ul)
         lo, hi = self.f_min + SAT_TOL_N, self.f_max - SAT_TOL_N
         return AllocationOutput(
             u=np.array(ul),
