@@ -48,10 +48,12 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, make_dataclass
 from typing import Any, ClassVar
 
 import numpy as np
+
+from protocols.status import STATUS
 
 MAGIC = b"QD"
 _HDR = struct.Struct("<2sBBQ")  # magic, type id, layout version, seq
@@ -112,53 +114,8 @@ class TruthMsg:
         return PAYLOAD_STATE_NAMES[self.payload_state]
 
 
-_CS_FIELDS = ("t", "u_rotor_N", "p_ref_W", "v_ref_W", "T_d_N", "omega_d_B", "T_a_N", "tau_a_B",
-              "k_t", "gamma", "e_v_W", "e_omega_B", "saturated", "wrench_unallocated",
-              "nmpc_ran", "nmpc_solve_s", "nmpc_status", "x_pred")
-
-
-@dataclass(frozen=True, slots=True)
-class ControlStatusMsg:
-    """Controller internals, one per inner sample (``quad/<id>/control/status``).
-
-    The fields of ``flightstack.control.base.ControlStatus``, plus the
-    controller name. ``x_pred`` is ``None`` or an (N+1, 13) array; the wire
-    carries its row count (0 for None).
-    """
-
-    TYPE_ID: ClassVar[int] = 2
-    VERSION: ClassVar[int] = 1
-
-    t: float
-    u_rotor_N: np.ndarray  # (4,)
-    p_ref_W: np.ndarray  # (3,)
-    v_ref_W: np.ndarray  # (3,)
-    T_d_N: float
-    omega_d_B: np.ndarray  # (3,)
-    T_a_N: float
-    tau_a_B: np.ndarray  # (3,)
-    k_t: float
-    gamma: np.ndarray  # (8,)
-    e_v_W: np.ndarray  # (3,)
-    e_omega_B: np.ndarray  # (3,)
-    saturated: np.ndarray  # (4,) bool
-    wrench_unallocated: np.ndarray  # (4,)
-    nmpc_ran: bool
-    nmpc_solve_s: float
-    nmpc_status: int  # int32
-    x_pred: np.ndarray | None  # (N+1, 13) or None
-    controller: str  # controller name (registry key), UTF-8, <= 255 bytes
-    seq: int = 0
-    version: int = 1
-
-    @classmethod
-    def from_record(cls, status: Any, controller: str, seq: int = 0) -> ControlStatusMsg:
-        """From a ``ControlStatus`` (or any record with its field names)."""
-        return cls(*(getattr(status, f) for f in _CS_FIELDS), controller, seq)
-
-    @property
-    def x_pred_rows(self) -> int:
-        return 0 if self.x_pred is None else int(np.shape(self.x_pred)[0])
+# ControlStatusMsg (type id 2): generated from protocols.status.CONTROL_STATUS with its
+# codec, below (RecordCodec).
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,10 +173,6 @@ class ResetReply:
     seq: int = 0
     version: int = 1
 
-
-Message = TruthMsg | ControlStatusMsg | PayloadRequest | PayloadReply | ResetRequest | ResetReply
-MESSAGE_TYPES: tuple[type, ...] = (TruthMsg, ControlStatusMsg, PayloadRequest, PayloadReply,
-                                   ResetRequest, ResetReply)
 
 # --- helpers ------------------------------------------------------------------------------
 
@@ -343,112 +296,229 @@ def _dec_truth(buf: bytes, seq: int, version: int) -> TruthMsg:
                     a[22:25], float(a[25]), seq, version)
 
 
-# --- ControlStatusMsg ---------------------------------------------------------------------
+# --- ControlStatusMsg: a record table's message and codec, generated -----------------------
 
-_CS_ARRAYS = (("u_rotor_N", 4), ("p_ref_W", 3), ("v_ref_W", 3), ("omega_d_B", 3),
-              ("tau_a_B", 3), ("gamma", 8), ("e_v_W", 3), ("e_omega_B", 3),
-              ("wrench_unallocated", 4))
-_CS_SHAPES = _shapes(_CS_ARRAYS)
-_CS_FLOATS = 39
-# t u p_ref v_ref T_d omega_d T_a tau_a k_t gamma e_v e_omega wrench solve_s (39 doubles),
-# saturated bitmask, nmpc_ran, nmpc_status, x_pred rows, controller name length
-_CS = _packer(f"{_CS_FLOATS}dBBiHB")
-_CS_FIXED = _CS.size
-_SAT = tuple(np.array([k & 1, k & 2, k & 4, k & 8], dtype=bool) for k in range(16))
+
+class RecordCodec:
+    """The message and the codec of a record table (:class:`protocols.status.RecordSpec`).
+
+    ``message``: a frozen dataclass with the table's fields in table order, then the
+    text field (``controller``, UTF-8, at most 255 bytes), ``seq`` and ``version``.
+    :meth:`pack` packs any object with the table's attribute names (the record, its
+    view, the message; vectors as arrays, lists or tuples); :meth:`decode_body` reads
+    the message back. Both are generated from the table at import as straight-line
+    code (one ``struct`` call, no loop over the fields): the layout is the one
+    protocols/status.py describes, and the checks are those of the hand-written
+    codecs (shapes on encoding, lengths, flags and row counts on decoding).
+    """
+
+    def __init__(self, spec, type_id: int, name: str, text: str = "controller",
+                 max_text: int = 255):
+        self.spec = spec
+        self.type_id = type_id
+        self.version = spec.version
+        self.name = name
+        self.text = text
+        fields = spec.fields
+        self.floats = [f for f in fields if f.dtype == "f64" and not f.rows]
+        self.small = [f for f in fields if f.dtype != "f64" and not f.rows]
+        self.rows = [f for f in fields if f.rows]
+        self.n_floats = sum(f.width for f in self.floats)
+        small = "".join("i" if f.dtype == "i32" else "B" for f in self.small)
+        self.struct = _packer(f"{self.n_floats}d{small}{'H' * len(self.rows)}B")
+        self.fixed_size = self.struct.size
+        self.message = self._make_message(max_text)
+        ns = {"np": np, "struct": struct, "MAGIC": MAGIC, "HEADER_SIZE": HEADER_SIZE,
+              "EncodeError": EncodeError, "DecodeError": DecodeError, "_vec": _vec, "_s": _s,
+              "_bool": _bool, "_size": _size, "_text": _text, "_S": self.struct,
+              "_Msg": self.message, "_rows": _rows, "_TID": type_id, "_VER": spec.version,
+              "_FIXED": self.fixed_size}
+        for f in self.small:
+            if f.dtype == "bool" and f.shape:
+                n = f.width
+                ns[f"_FLAGS_{f.name}"] = tuple(
+                    np.array([k >> i & 1 for i in range(n)], dtype=bool) for k in range(2**n))
+        self.source = self._pack_source(max_text) + "\n" + self._decode_source()
+        exec(self.source, ns)  # noqa: S102 - generated from the checked table alone
+        self.pack = ns["pack"]
+        self.decode_body = ns["decode_body"]
+
+    def _make_message(self, max_text: int) -> type:
+        spec, text = self.spec, self.text
+
+        def from_record(cls, record: Any, controller: str, seq: int = 0):
+            """From a record (or any object with the table's field names)."""
+            return cls(*[getattr(record, n) for n in spec.names], controller, seq)
+
+        ns: dict[str, Any] = {"TYPE_ID": self.type_id, "VERSION": spec.version,
+                              "from_record": classmethod(from_record)}
+        for f in self.rows:
+            ns[f"{f.name}_rows"] = property(
+                lambda self, n=f.name: 0 if getattr(self, n) is None
+                else int(np.shape(getattr(self, n))[0]),
+                doc=f"Rows of {f.name} (0 for None).")
+        cls = make_dataclass(
+            self.name, [(f.name, f.annotation) for f in spec.fields]
+            + [(text, "str"), ("seq", "int", 0), ("version", "int", spec.version)],
+            namespace=ns, frozen=True, slots=True)
+        cls.__module__ = __name__
+        cls.__doc__ = (f"The {spec.name} record on zenoh (type id {self.type_id}, layout "
+                       f"version {spec.version}), then the {text} name (UTF-8, at most "
+                       f"{max_text} bytes), seq and version.\n\n"
+                       + "\n".join(f"- {f.describe()}" for f in spec.fields) + "\n")
+        return cls
+
+    def _pack_source(self, max_text: int) -> str:
+        name = self.name
+        L = ["def pack(m, text, seq, with_rows):"]
+        args = []
+        for f in self.floats:
+            if not f.shape:
+                args.append(f"m.{f.name}")
+                continue
+            v, n, label = f"v_{f.name}", f.width, f"{name}.{f.name}"
+            L += [f"    {v} = m.{f.name}",
+                  f"    if type({v}) is np.ndarray and {v}.shape == ({n},):",
+                  f"        {v} = {v}.tolist()",
+                  f"    elif (type({v}) is not list and type({v}) is not tuple) "
+                  f"or len({v}) != {n}:",
+                  f"        {v} = _vec({v}, {n}, {label!r}).tolist()"]
+            args.append(f"*{v}")
+        for f in self.small:
+            if f.dtype == "bool" and f.shape:
+                v, n = f"s_{f.name}", f.width
+                bits = " | ".join(f"({1 << i} if {v}[{i}] else 0)" for i in range(n))
+                L += [f"    {v} = m.{f.name}",
+                      "    try:",
+                      f"        if len({v}) != {n}:",
+                      "            raise TypeError",
+                      f"        b_{f.name} = {bits}",
+                      "    except TypeError:",
+                      f"        raise EncodeError(f{f'{name}.{f.name}: expected {n} flags, got '!r}"
+                      f" f'{{{v}!r}}') from None"]
+                args.append(f"b_{f.name}")
+            elif f.dtype == "bool":
+                args.append(f"1 if m.{f.name} else 0")
+            else:
+                args.append(f"m.{f.name}")
+        tail = []
+        for f in self.rows:
+            L += [f"    x_{f.name} = m.{f.name} if with_rows else None",
+                  f"    if x_{f.name} is None:",
+                  f"        n_{f.name}, d_{f.name} = 0, b''",
+                  "    else:",
+                  f"        n_{f.name}, d_{f.name} = _rows(x_{f.name}, {f.width}, "
+                  f"{name + '.' + f.name!r})"]
+            args.append(f"n_{f.name}")
+            tail.append(f"d_{f.name}")
+        L += [f"    t_ = _s(text, {max_text}, {name + '.' + self.text!r})",
+              "    try:",
+              f"        fixed = _S.pack(MAGIC, _TID, _VER, seq, {', '.join(args)}, len(t_))",
+              "    except struct.error as exc:",
+              f"        raise EncodeError(f{name + ': '!r} f'{{exc}}') from None",
+              f"    return b''.join((fixed, {''.join(t + ', ' for t in tail)}t_))"]
+        return "\n".join(L) + "\n"
+
+    def _decode_source(self) -> str:
+        name = self.name
+        small = [f"o_{f.name}" for f in self.small] + [f"r_{f.name}" for f in self.rows]
+        L = ["def decode_body(buf, seq, version):",
+             "    if len(buf) < _FIXED:",
+             f"        raise DecodeError(f'{name}: {{len(buf)}} bytes, the fixed part needs "
+             f"{{_FIXED}}')",
+             f"    {''.join(s + ', ' for s in small)}tlen = "
+             f"_S.unpack_from(buf)[4 + {self.n_floats}:]"]
+        for f in self.rows:
+            L += [f"    if r_{f.name} > {MAX_X_PRED_ROWS}:",
+                  f"        raise DecodeError(f'{name}: {{r_{f.name}}} {f.name} rows "
+                  f"(at most {MAX_X_PRED_ROWS})')"]
+        for f in self.small:
+            if f.dtype == "bool" and f.shape:
+                L += [f"    if o_{f.name} > {2 ** f.width - 1}:",
+                      f"        raise DecodeError(f'{name}.{f.name}: mask {{o_{f.name}}} has "
+                      f"more than {f.width} bits')"]
+        size = "_FIXED"
+        for f in self.rows:
+            L.append(f"    k_{f.name} = r_{f.name} * {f.width}")
+            size += f" + 8 * k_{f.name}"
+        L += [f"    _size({name!r}, len(buf), {size} + tlen)",
+              f"    a = np.frombuffer(buf, '<f8', {self.n_floats}, HEADER_SIZE).copy()",
+              "    pos = _FIXED"]
+        for f in self.rows:
+            L += [f"    x_{f.name} = None",
+                  f"    if r_{f.name}:",
+                  f"        x_{f.name} = np.frombuffer(buf, '<f8', k_{f.name}, pos)"
+                  f".reshape(r_{f.name}, {f.width}).copy()",
+                  f"    pos += 8 * k_{f.name}"]
+        L.append(f"    text = _text(buf[pos:], {name + '.' + self.text!r})")
+        vals, i = {}, 0
+        for f in self.floats:
+            vals[f.name] = f"float(a[{i}])" if not f.shape else f"a[{i}:{i + f.width}]"
+            i += f.width
+        for f in self.small:
+            if f.dtype == "bool" and f.shape:
+                vals[f.name] = f"_FLAGS_{f.name}[o_{f.name}].copy()"
+            elif f.dtype == "bool":
+                vals[f.name] = f"_bool(o_{f.name}, {f.name!r})"
+            else:
+                vals[f.name] = f"o_{f.name}"
+        for f in self.rows:
+            vals[f.name] = f"x_{f.name}"
+        L.append(f"    return _Msg({', '.join(vals[n] for n in self.spec.names)}, text, seq, "
+                 "version)")
+        return "\n".join(L) + "\n"
+
+    def encode(self, msg) -> bytes:
+        """Bytes of a message of this codec (EncodeError if invalid)."""
+        _check_version(msg)
+        return self.pack(msg, getattr(msg, self.text), msg.seq, True)
+
+    def decode(self, data):
+        """A message of this codec from its bytes (DecodeError for anything else)."""
+        buf = _as_bytes(data)
+        if len(buf) < HEADER_SIZE:
+            raise DecodeError(f"truncated: {len(buf)} bytes, the header alone is {HEADER_SIZE}")
+        magic, tid, version, seq = _HDR.unpack_from(buf)
+        if magic != MAGIC or tid != self.type_id:
+            raise DecodeError(f"not a {self.name} (magic {magic!r}, type id {tid})")
+        if version != self.version:
+            raise DecodeError(f"{self.name} version {version} on the wire; this build reads "
+                              f"version {self.version} only")
+        return self.decode_body(buf, seq, version)
+
+
+def _rows(x, cols: int, name: str) -> tuple[int, bytes]:
+    """(row count, bytes) of a row-array field: float64, C order, native little-endian."""
+    if type(x) is not np.ndarray or x.dtype != np.float64:
+        x = np.asarray(x, dtype=float)
+    if x.ndim != 2 or x.shape[1] != cols or not 0 < x.shape[0] <= MAX_X_PRED_ROWS:
+        raise EncodeError(f"{name}: expected (N+1, {cols}) with 1..{MAX_X_PRED_ROWS} rows, "
+                          f"got {x.shape}")
+    return x.shape[0], x.tobytes()
+
+
+_STATUS = RecordCodec(STATUS, 2, "ControlStatusMsg")
+ControlStatusMsg = _STATUS.message
+_CS = _STATUS.struct
+_CS_FIXED = _STATUS.fixed_size
 
 
 def _enc_cs(m: ControlStatusMsg) -> bytes:
     _check_version(m)
-    return _pack_cs(m, m.controller, m.seq, m.x_pred)
+    return _STATUS.pack(m, m.controller, m.seq, True)
 
 
 def encode_status_record(record: Any, controller: str, seq: int = 0,
                          with_prediction: bool = True) -> bytes:
     """The bytes of ``ControlStatusMsg.from_record(record, controller, seq)`` (without
-    x_pred unless ``with_prediction``), packed straight from the record: the flight
-    stack's 500 Hz path, without building the message."""
-    return _pack_cs(record, controller, seq, record.x_pred if with_prediction else None)
+    x_pred unless ``with_prediction``), packed straight from ``record``: a
+    ``ControlStatus``, its ``StatusView`` (the flight stack's 500 Hz path, the
+    controller's floats and lists as they are) or anything with the table's field
+    names, without building the message."""
+    return _STATUS.pack(record, controller, seq, with_prediction)
 
 
-def encode_status_values(seq: int, controller: str, t: float, floats: list,
-                         saturated_mask: int, nmpc_ran: bool, nmpc_status: int,
-                         x_pred=None) -> bytes:
-    """ControlStatusMsg bytes from its 38 float values after ``t``, in the wire order:
-    u_rotor_N (4), p_ref_W (3), v_ref_W (3), T_d_N, omega_d_B (3), T_a_N, tau_a_B (3),
-    k_t, gamma (8), e_v_W (3), e_omega_B (3), wrench_unallocated (4), nmpc_solve_s;
-    the saturated flags as a bit mask (rotor i: bit i). The flight stack's 500 Hz
-    path packs its floats with it, without the record or the message."""
-    if len(floats) != _CS_FLOATS - 1:
-        raise EncodeError(f"ControlStatusMsg: expected {_CS_FLOATS - 1} values, "
-                          f"got {len(floats)}")
-    if not 0 <= saturated_mask < 16:
-        raise EncodeError(f"ControlStatusMsg.saturated: bad mask {saturated_mask!r}")
-    return _pack_cs_values(seq, controller, t, floats, saturated_mask, nmpc_ran, nmpc_status,
-                           x_pred)
-
-
-def _pack_cs_values(seq, controller, t, floats, mask, nmpc_ran, nmpc_status, x) -> bytes:
-    if x is None:
-        rows, xp = 0, b""
-    else:
-        if type(x) is not np.ndarray or x.dtype != np.float64:
-            x = np.asarray(x, dtype=float)
-        if x.ndim != 2 or x.shape[1] != X_PRED_COLS or not 0 < x.shape[0] <= MAX_X_PRED_ROWS:
-            raise EncodeError(f"ControlStatusMsg.x_pred: expected (N+1, {X_PRED_COLS}) with "
-                              f"1..{MAX_X_PRED_ROWS} rows, got {x.shape}")
-        rows, xp = x.shape[0], x.tobytes()  # C order, native little-endian float64
-    name = _s(controller, 255, "ControlStatusMsg.controller")
-    try:
-        fixed = _CS.pack(MAGIC, ControlStatusMsg.TYPE_ID, ControlStatusMsg.VERSION, seq, t,
-                         *floats, mask, 1 if nmpc_ran else 0, nmpc_status, rows, len(name))
-    except struct.error as exc:
-        raise EncodeError(f"ControlStatusMsg: {exc}") from None
-    return b"".join((fixed, xp, name))
-
-
-def _pack_cs(m: Any, controller: str, seq: int, x) -> bytes:
-    s = m.saturated
-    try:
-        if len(s) != 4:
-            raise TypeError
-        mask = (1 if s[0] else 0) | (2 if s[1] else 0) | (4 if s[2] else 0) | (8 if s[3] else 0)
-    except TypeError:
-        raise EncodeError(f"ControlStatusMsg.saturated: expected 4 flags, got {s!r}") from None
-    u, pr, vr, wd, ta = m.u_rotor_N, m.p_ref_W, m.v_ref_W, m.omega_d_B, m.tau_a_B
-    g, ev, ew, wu = m.gamma, m.e_v_W, m.e_omega_B, m.wrench_unallocated
-    try:  # fast path: arrays of the right shapes
-        ok = (u.shape, pr.shape, vr.shape, wd.shape, ta.shape, g.shape, ev.shape, ew.shape,
-              wu.shape) == _CS_SHAPES
-    except AttributeError:
-        ok = False
-    if not ok:
-        u, pr, vr, wd, ta, g, ev, ew, wu = _arrays(m, _CS_ARRAYS, _CS_SHAPES)
-    floats = [*u.tolist(), *pr.tolist(), *vr.tolist(), m.T_d_N, *wd.tolist(), m.T_a_N,
-              *ta.tolist(), m.k_t, *g.tolist(), *ev.tolist(), *ew.tolist(), *wu.tolist(),
-              m.nmpc_solve_s]
-    return _pack_cs_values(seq, controller, m.t, floats, mask, m.nmpc_ran, m.nmpc_status, x)
-
-
-def _dec_cs(buf: bytes, seq: int, version: int) -> ControlStatusMsg:
-    if len(buf) < _CS_FIXED:
-        raise DecodeError(f"ControlStatusMsg: {len(buf)} bytes, the fixed part needs {_CS_FIXED}")
-    mask, ran, status, rows, nlen = _CS.unpack_from(buf)[4 + _CS_FLOATS:]
-    if rows > MAX_X_PRED_ROWS:
-        raise DecodeError(f"ControlStatusMsg: {rows} x_pred rows (at most {MAX_X_PRED_ROWS})")
-    if mask > 15:
-        raise DecodeError(f"ControlStatusMsg: saturation mask {mask} has more than 4 bits")
-    nx = rows * X_PRED_COLS
-    _size("ControlStatusMsg", len(buf), _CS_FIXED + 8 * nx + nlen)
-    a = np.frombuffer(buf, "<f8", _CS_FLOATS, HEADER_SIZE).copy()
-    x_pred = None
-    if rows:
-        x_pred = np.frombuffer(buf, "<f8", nx, _CS_FIXED).reshape(rows, X_PRED_COLS).copy()
-    name = _text(buf[_CS_FIXED + 8 * nx:], "ControlStatusMsg.controller")
-    return ControlStatusMsg(
-        float(a[0]), a[1:5], a[5:8], a[8:11], float(a[11]), a[12:15], float(a[15]), a[16:19],
-        float(a[19]), a[20:28], a[28:31], a[31:34], _SAT[mask].copy(), a[34:38],
-        _bool(ran, "nmpc_ran"), float(a[38]), status, x_pred, name, seq, version,
-    )
+_dec_cs = _STATUS.decode_body
 
 
 # --- PayloadRequest / PayloadReply --------------------------------------------------------
@@ -536,6 +606,10 @@ def _dec_rrep(buf: bytes, seq: int, version: int) -> ResetReply:
 
 
 # --- dispatch -----------------------------------------------------------------------------
+
+Message = TruthMsg | ControlStatusMsg | PayloadRequest | PayloadReply | ResetRequest | ResetReply
+MESSAGE_TYPES: tuple[type, ...] = (TruthMsg, ControlStatusMsg, PayloadRequest, PayloadReply,
+                                   ResetRequest, ResetReply)
 
 _ENCODERS = {TruthMsg: _enc_truth, ControlStatusMsg: _enc_cs, PayloadRequest: _enc_preq,
              PayloadReply: _enc_prep, ResetRequest: _enc_rreq, ResetReply: _enc_rrep}

@@ -12,7 +12,9 @@ nominal gamma_0, which makes the rate loop tau = J K_omega (omega_d - omega)
 
 :class:`NmpcOuterLoop` is the part every NMPC-based controller shares (this
 one and the L1 baseline): the NMPC at its rate on the simulator clock, its
-outputs held between solves, the allocator, and the status record.
+outputs held between solves, the allocator, and the status (its view, the values
+as the blocks computed them, for the flight node's 500 Hz path; the record made of
+it; both as protocols/status.py declares them).
 """
 
 from __future__ import annotations
@@ -23,11 +25,10 @@ import numpy as np
 
 from flightstack.params import FlightParams
 from flightstack.trajectory import window
-from protocols import messages as msgs
 from protocols.rotation import quat_to_rot
 
-from .allocation import SAT_TOL_N, AllocationOutput, Allocator
-from .base import ControlStatus
+from .allocation import Allocator
+from .base import ControlStatus, StatusView
 from .nmpc import Nmpc
 from .rate_mrac import RateMrac
 from .thrust_mrac import ThrustMrac
@@ -105,20 +106,27 @@ class NmpcOuterLoop:
         return u, self.status()
 
     def command(self, meas: Measurement) -> np.ndarray:
-        """The rotor thrusts (N) for this sample; :meth:`status` then gives its record.
+        """The rotor thrusts (N) for this sample; :meth:`status_view` / :meth:`status`
+        then give its status (call them before the next one).
 
         Split so that the flight stack can answer the simulator first and build the
-        record afterwards, off the lockstep path. ``step`` is the two together.
+        status afterwards, off the lockstep path. ``step`` is the two together.
         """
         u, self._status_args = self._command(meas)
         return u
 
     def status(self) -> ControlStatus:
         """The status record of the last :meth:`command` (call before the next one)."""
-        return self._status(*self._status_args)
+        return self.status_view().record()
+
+    def status_view(self) -> StatusView:
+        """The last command's status with its values as the blocks computed them
+        (floats, lists, arrays: nothing converted, nothing copied), for the flight
+        stack's 500 Hz path; :meth:`status` is its record."""
+        return self._view(*self._status_args)
 
     def _command(self, meas: Measurement) -> tuple[np.ndarray, tuple]:
-        """(rotor thrusts, the arguments of _status for this sample)."""
+        """(rotor thrusts, the arguments of :meth:`_view` for this sample)."""
         raise NotImplementedError
 
     def pop_events(self) -> list[tuple[int, str]]:
@@ -238,13 +246,12 @@ class NmpcOuterLoop:
             omega_d[2] = c.fallback_katt * float(np.angle(np.exp(1j * (yaw_ref - yaw))))
         return T_d, omega_d
 
-    def _status(self, meas: Measurement, al: AllocationOutput, ran: bool, T_a: float,
-                tau_B: np.ndarray, k_t: float, gamma: np.ndarray, e_v_W: np.ndarray,
-                e_omega_B: np.ndarray) -> ControlStatus:
+    def _view(self, meas: Measurement, u, wrench_unallocated, saturated, ran: bool, T_a,
+              tau_B, k_t, gamma, e_v_W, e_omega_B) -> StatusView:
         p_ref, v_ref = self.trajectory.state(meas.t)[:2]
-        return ControlStatus(
+        return StatusView(
             t=meas.t,
-            u_rotor_N=al.u,
+            u_rotor_N=u,
             p_ref_W=np.asarray(p_ref, dtype=float),
             v_ref_W=np.asarray(v_ref, dtype=float),
             T_d_N=self._T_d,
@@ -255,8 +262,8 @@ class NmpcOuterLoop:
             gamma=gamma,
             e_v_W=e_v_W,
             e_omega_B=e_omega_B,
-            saturated=al.saturated,
-            wrench_unallocated=al.wrench_unallocated,
+            saturated=saturated,
+            wrench_unallocated=wrench_unallocated,
             nmpc_ran=ran,
             nmpc_solve_s=self._nmpc_solve_s,
             nmpc_status=self._nmpc_status,
@@ -302,7 +309,7 @@ class DcaCascade(NmpcOuterLoop):
             self.thrust.reset()
             self.rate.reset()
         # The blocks' float paths (update/solve): no arrays or records on the sample's
-        # path; status() makes them afterwards.
+        # path; status_view() and status() make them afterwards.
         T_a, k_t, e_v, _ = self.thrust.update(self._T_d, z_B_W(meas.q_WB), meas.v_W, dt,
                                               freeze=self._landed or not self.adapt_thrust)
         tau, gamma, e_w, _, _ = self.rate.update(self._omega_d, meas.omega_B, dt,
@@ -311,51 +318,7 @@ class DcaCascade(NmpcOuterLoop):
         return np.array(solved[0], dtype=float), (meas, solved, ran, T_a, tau, k_t, gamma,
                                                   e_v, e_w)
 
-    def status(self) -> ControlStatus:
-        meas, solved, ran, T_a, tau, k_t, gamma, e_v, e_w = self._status_args
-        return self._status(meas, self.alloc.output(solved), ran, T_a, np.array(tau), k_t,
-                            np.array(gamma), np.array(e_v), np.array(e_w))
-
     def status_view(self) -> StatusView:
-        """The last command's status for the flight stack's 500 Hz path: the fields the
-        node reads and :meth:`StatusView.encode`, the bytes of that sample's status
-        record packed from floats (equal to encoding :meth:`status`, tested)."""
         meas, solved, ran, T_a, tau, k_t, gamma, e_v, e_w = self._status_args
-        p_ref, v_ref = self.trajectory.state(meas.t)[:2]
-        return StatusView(self, meas.t, np.asarray(p_ref, dtype=float),
-                          np.asarray(v_ref, dtype=float), ran, solved, T_a, tau, k_t, gamma,
-                          e_v, e_w)
-
-
-class StatusView:
-    """What the node needs of a sample's status without building the record: the
-    reference (telemetry), the NMPC's flags (statistics), and the zenoh bytes."""
-
-    __slots__ = ("_c", "t", "p_ref_W", "v_ref_W", "nmpc_ran", "nmpc_solve_s", "_rest")
-
-    def __init__(self, c, t, p_ref_W, v_ref_W, ran, solved, T_a, tau, k_t, gamma, e_v, e_w):
-        self._c, self.t, self.p_ref_W, self.v_ref_W = c, t, p_ref_W, v_ref_W
-        self.nmpc_ran, self.nmpc_solve_s = ran, c._nmpc_solve_s
-        self._rest = (solved, T_a, tau, k_t, gamma, e_v, e_w, c._T_d, c._omega_d,
-                      c._nmpc_status, c._x_pred)
-
-    def encode(self, controller: str, seq: int, with_prediction: bool) -> bytes:
-        solved, T_a, tau, k_t, gamma, e_v, e_w, T_d, omega_d, nmpc_status, x_pred = self._rest
-        u, w, _ = solved
-        if type(u) is not list:  # a saturated or failed allocation: the record's path
-            return msgs.encode_status_record(self._c.status(), controller, seq,
-                                             with_prediction)
-        al = self._c.alloc
-        u0, u1, u2, u3 = u
-        ach = [g0 * u0 + g1 * u1 + g2 * u2 + g3 * u3 for g0, g1, g2, g3 in al._G_list]
-        lo, hi = al.f_min + SAT_TOL_N, al.f_max - SAT_TOL_N
-        mask = 0
-        for i, x in enumerate(u):
-            if x <= lo or x >= hi:
-                mask |= 1 << i
-        floats = [*u, *self.p_ref_W.tolist(), *self.v_ref_W.tolist(), float(T_d),
-                  *np.asarray(omega_d, dtype=float).tolist(), float(T_a), *tau, float(k_t),
-                  *gamma, *e_v, *e_w, *[a - b for a, b in zip(w, ach, strict=True)],
-                  self.nmpc_solve_s]
-        return msgs.encode_status_values(seq, controller, self.t, floats, mask, self.nmpc_ran,
-                                         nmpc_status, x_pred if with_prediction else None)
+        return self._view(meas, *self.alloc.summary(solved), ran, T_a, tau, k_t, gamma, e_v,
+                          e_w)

@@ -247,5 +247,5 @@ class L1Nmpc(NmpcOuterLoop):
         al = self.alloc.allocate(w[0], w[1:])
         self.l1.set_applied(al.wrench_achieved)  # deviation 2: predict with what was sent
         # e_v = v - v_hat, e_omega = omega - omega_hat (the MRACs' "measured - model")
-        return al.u, (meas, al, ran, w[0], w[1:], float("nan"), NAN8.copy(), -lo.z_tilde[:3],
-                      -lo.z_tilde[3:])
+        return al.u, (meas, al.u, al.wrench_unallocated, al.saturated, ran, w[0], w[1:],
+                      float("nan"), NAN8.copy(), -lo.z_tilde[:3], -lo.z_tilde[3:])

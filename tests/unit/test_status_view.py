@@ -1,4 +1,5 @@
-"""The cascade's StatusView packs exactly the bytes of its status record."""
+"""The cascade's StatusView packs exactly the bytes of its status record (the float
+path of the allocation and its saturated path), and its record is the record."""
 
 import numpy as np
 import pytest
@@ -30,7 +31,8 @@ def test_view_bytes_and_fields_are_the_records(traj):
         u = c.command(Measurement(round(s.t * 1e6) * 1e-6, s.p_W, s.q_WB, s.v_W, s.omega_B))
         view, rec = c.status_view(), c.status()
         for pred in (True, False):
-            assert view.encode("dca", k, pred) == msgs.encode_status_record(rec, "dca", k, pred)
+            assert msgs.encode_status_record(view, "dca", k, pred) == \
+                msgs.encode_status_record(rec, "dca", k, pred)
         assert np.array_equal(view.p_ref_W, rec.p_ref_W)
         assert np.array_equal(view.v_ref_W, rec.v_ref_W)
         assert view.nmpc_ran == rec.nmpc_ran and view.nmpc_solve_s == rec.nmpc_solve_s
