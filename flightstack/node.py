@@ -19,7 +19,6 @@ waits for a simulator to connect to again.
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import logging
@@ -129,12 +128,9 @@ class ControllerBuild:
 
 def controller_inputs(controller, params) -> tuple:
     """The parameter sections ``controller`` is built from (its ``PARAM_SECTIONS``;
-    every section but the commander's for a controller that does not say), as found
-    in ``params``: equal tuples, the same controller."""
-    names = getattr(controller, "PARAM_SECTIONS", None)
-    if names is None:
-        names = tuple(f.name for f in dataclasses.fields(params) if f.name != "commander")
-    return tuple(getattr(params, n) for n in names)
+    ControllerBase's default: every section but the commander's), as found in
+    ``params``: equal tuples, the same controller."""
+    return tuple(getattr(params, n) for n in controller.PARAM_SECTIONS)
 
 
 class FlightNode:
@@ -260,29 +256,22 @@ class FlightNode:
                 self.controller.prepare(t)
             self._was_armed = armed
             self.controller.set_landed(out.landed_state == LANDED_ON_GROUND or not armed)
-        # The NMPC-based controllers split the step: the command first, answered at
-        # once; the status record after the answer, off the lockstep path.
-        command = getattr(self.controller, "command", None)
-        if command is not None:
-            u_N, st = command(meas), None
-        else:
-            u_N, st = self.controller.step(meas)
+        # The command first, answered at once; its status after the answer, off the
+        # lockstep path (the controller's view of it: for the NMPC cascades the values
+        # as computed, packed from floats; other controllers give their record).
+        u_N = self.controller.command(meas)
         dt = time.perf_counter() - t0
         reply = self.link.encode(
             mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
         conn.sendall(reply)
         t_sent = time.perf_counter()
         self.stats.answer_s += t_sent - self._t_rx
-        if st is None:  # the NMPC cascades: a view, the record's bytes packed from floats
-            view = getattr(self.controller, "status_view", None)
-            st = view() if view is not None else self.controller.status()
-        pop = getattr(self.controller, "pop_events", None)
-        if pop is not None:
-            for severity, text in pop():  # the NMPC fallback taking over or handing back
-                log.warning("%s", text)
-                self.stats.fallback_events += 1
-                if self.commander is not None:
-                    self.commander.report(severity, text)
+        st = self.controller.status_view()
+        for severity, text in self.controller.pop_events():  # the NMPC fallback changing
+            log.warning("%s", text)
+            self.stats.fallback_events += 1
+            if self.commander is not None:
+                self.commander.report(severity, text)
         self._latest = TelemetrySample(t, od.p_W, od.q_WB, od.v_W, od.omega_B, st.p_ref_W,
                                        st.v_ref_W, u_N if armed else np.zeros(4))
         self.stats.samples += 1
@@ -299,18 +288,14 @@ class FlightNode:
                 self.stats.nmpc_over_inner_period += 1
         if self._pub is not None:
             # The prediction (21 x 13) only with the sample that computed it.
-            enc = getattr(st, "encode", None)  # a StatusView packs itself
-            self._pub.put(enc(self.controller.name, self._status_seq, st.nmpc_ran)
-                          if enc is not None else
-                          msgs.encode_status_record(st, self.controller.name, self._status_seq,
+            self._pub.put(msgs.encode_status_record(st, self.controller.name, self._status_seq,
                                                     with_prediction=st.nmpc_ran))
             self._status_seq += 1
             self.stats.status_published += 1
-        prep = getattr(self.controller, "prepare_next", None)
-        if prep is not None:  # the next sample's NMPC preparation, while the simulator steps
-            t_p = time.perf_counter()
-            prep((od.time_usec + self._period_us) * 1e-6)
-            self.stats.prepare_s += time.perf_counter() - t_p
+        # the next sample's preparation (the NMPC's), while the simulator steps
+        t_p = time.perf_counter()
+        self.controller.prepare_next((od.time_usec + self._period_us) * 1e-6)
+        self.stats.prepare_s += time.perf_counter() - t_p
         self.stats.post_s += time.perf_counter() - t_sent
 
     def _serve(self, conn: socket.socket) -> str:

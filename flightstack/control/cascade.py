@@ -28,7 +28,7 @@ from flightstack.trajectory import window
 from protocols.rotation import quat_to_rot
 
 from .allocation import Allocator
-from .base import ControlStatus, StatusView
+from .base import ControllerBase, ControlStatus, StatusView
 from .nmpc import Nmpc
 from .rate_mrac import RateMrac
 from .thrust_mrac import ThrustMrac
@@ -44,7 +44,7 @@ def z_B_W(q: np.ndarray) -> tuple[float, float, float]:
     return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
 
 
-class NmpcOuterLoop:
+class NmpcOuterLoop(ControllerBase):
     """The NMPC outer loop at its rate, outputs held, plus allocation and status."""
 
     #: The parameter sections (fields of FlightParams) the controller is built from:

@@ -88,7 +88,7 @@ from flightstack.params import FlightParams
 from protocols.rotation import quat_to_rot
 
 from .allocation import Allocator
-from .base import ControlStatus
+from .base import ControllerBase, ControlStatus
 from .types import Measurement
 
 STATUS_OK = 0
@@ -175,7 +175,7 @@ def _expm(A: np.ndarray) -> np.ndarray:
     return E
 
 
-class Nmrac:
+class Nmrac(ControllerBase):
     """The Euler-angle NMRAC baseline behind the Controller interface."""
 
     NTHETA = 8
