@@ -1,9 +1,12 @@
-"""Typed zenoh messages and their one codec (hand-written little-endian ``struct``).
+"""Typed zenoh messages and their one codec (little-endian ``struct``).
 
 Every message is a frozen dataclass with numpy float64 arrays, a ``seq``
 (sequence number, set by the publisher, uint64) and a ``version`` (the
 layout version of its type). :func:`encode` turns any of them into bytes,
-:func:`decode` turns bytes back into the right type.
+:func:`decode` turns bytes back into the right type. The codecs are written
+by hand, but ControlStatusMsg's: it and its codec are generated from the status
+record's table, ``protocols.status.CONTROL_STATUS`` (:class:`RecordCodec`), which
+is also where its layout is described.
 
 Wire layout: a 12-byte header ``<2sBBQ`` = magic ``b"QD"``, type id, layout
 version, seq; then the type's fixed body (float64 fields in declaration
