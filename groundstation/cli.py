@@ -19,7 +19,6 @@ import math
 import signal
 import sys
 import time
-from datetime import datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -27,27 +26,19 @@ from protocols.cli import Parser, fail, nonnegative_float, point2, positive_floa
 from protocols.signing import SigningKeyError, key_from_args
 from protocols.signing import add_cli_options as add_signing_options
 
+from .session import (
+    Interrupted,
+    Recording,
+    center_latlon,
+    interrupt,
+    open_link,
+    open_sim,
+    print_summary,
+    run_logged_mission,
+    shielded,
+)
+
 MAX_INSTANCE = 99  # as sitl and flightstack
-
-
-class Interrupted(Exception):
-    pass
-
-
-def _interrupt(signum, frame):
-    raise Interrupted()
-
-
-class shielded:
-    """Ignore SIGINT/SIGTERM inside (closing the logs must not be cut short by a second
-    Ctrl-C); the previous handlers come back after."""
-
-    def __enter__(self):
-        self._old = [signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)]
-
-    def __exit__(self, *exc):
-        for s, h in zip((signal.SIGINT, signal.SIGTERM), self._old, strict=True):
-            signal.signal(s, h)
 
 
 def _instance(text: str) -> int:
@@ -112,32 +103,6 @@ def _common(p: argparse.ArgumentParser) -> None:
 # --- helpers ------------------------------------------------------------------------------
 
 
-def _link(args, tlog: str | None = None, url: str | None = None):
-    from .link import LinkError, VehicleLink, default_url
-
-    url = url or args.connect or default_url(args.instance)
-    try:
-        link = VehicleLink(url, target_system=1 + args.instance, tlog=tlog,
-                           signing_key=getattr(args, "signing", None))
-    except LinkError as exc:
-        fail(f"groundstation {args.cmd}", str(exc))
-    try:
-        link.wait_vehicle(args.timeout)
-    except LinkError as exc:
-        link.close()
-        fail(f"groundstation {args.cmd}", str(exc))
-    return link
-
-
-def _sim(args):
-    from .sim_link import SimLink, SimLinkError
-
-    try:
-        return SimLink(1 + args.instance, args.instance, args.zenoh_connect, args.zenoh_config)
-    except SimLinkError as exc:
-        fail(f"groundstation {args.cmd}", str(exc))
-
-
 def _refused(args, exc) -> int:
     sys.stderr.write(f"groundstation {args.cmd}: {exc}\n")
     return 1
@@ -174,7 +139,7 @@ def _status_text(link) -> str:
 
 
 def cmd_status(args) -> int:
-    with _link(args) as link:
+    with open_link(args) as link:
         link.wait_for(("LOCAL_POSITION_NED", "ATTITUDE", "BATTERY_STATUS"), min(3.0, args.timeout))
         if not args.watch:
             print(_status_text(link))
@@ -190,7 +155,7 @@ def cmd_status(args) -> int:
 def cmd_simple(args) -> int:
     from .link import CommandError, M
 
-    with _link(args) as link:
+    with open_link(args) as link:
         try:
             if args.cmd == "arm":
                 link.command_ok(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, what="arm")
@@ -233,48 +198,6 @@ def _wait_done(args, link) -> int:
     return _refused(args, "not done within 120 s")
 
 
-def _log_paths(out: str, stem: str | None = None) -> tuple[Path, Path]:
-    d = Path(out)
-    try:
-        d.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        fail("groundstation", f"cannot create log directory {out!r}: {exc.strerror}")
-    stem = stem or datetime.now().strftime("flight-%Y%m%d-%H%M%S")
-    return d / f"{stem}.tlog", d / f"{stem}.rrd"
-
-
-class Recording:
-    """A .tlog (the MAVLink link) and an .rrd (truth + internals from zenoh) of one flight."""
-
-    def __init__(self, args, out: str, stem: str | None = None, url: str | None = None,
-                 rrd: bool = True):
-        from .rrd import RrdLogger
-
-        self.tlog_path, self.rrd_path = _log_paths(out, stem)
-        self.link = _link(args, tlog=str(self.tlog_path), url=url)
-        self.sim = None
-        self.rrd = None
-        if rrd:
-            self.rrd = RrdLogger(str(self.rrd_path), recording_name=self.rrd_path.stem)
-            self.sim = _sim(args)
-            self.sim.tap(self.rrd.add_truth, self.rrd.add_status)
-
-    def event(self, text: str, level: str = "INFO") -> None:
-        if self.rrd is not None:
-            t = self.link.state().t  # the vehicle's (sim) time of its last position
-            self.rrd.add_event(t if t is not None else 0.0, text, level)
-
-    def close(self) -> None:
-        if self.sim is not None:
-            self.sim.close()
-        if self.rrd is not None:
-            self.rrd.close()
-        self.link.close()
-
-    def gaps(self) -> dict:
-        return {} if self.sim is None else self.sim.gaps()
-
-
 def cmd_log(args) -> int:
     url = args.connect or f"udpin:127.0.0.1:{14550 + args.instance}"
     rec = Recording(args, args.out, url=url, rrd=not args.no_rrd)
@@ -297,68 +220,6 @@ def cmd_log(args) -> int:
     return 0
 
 
-def _print_summary(summary, report: dict | None) -> None:
-    print(f"mission {'COMPLETE' if summary.completed else 'FAILED: ' + summary.reason}")
-    print(f"  duration   {summary.duration_s:.1f} s")
-    if report is not None and report.get("mae_p_cm") is not None:
-        print(f"  MAE_p      {report['mae_p_cm']:.2f} cm   (truth vs reference, "
-              f"{report['samples']} samples)")
-        print(f"  max error  {report['max_pos_err_cm']:.2f} cm")
-        print(f"  MAE_v      {report['mae_v_cm_s']:.2f} cm/s")
-    elif summary.mae_p_cm is not None:
-        print(f"  MAE_p      {summary.mae_p_cm:.2f} cm   (MAVLink telemetry, {summary.samples} "
-              "samples)")
-        print(f"  max error  {summary.max_err_cm:.2f} cm")
-
-
-def run_logged_mission(args, plan_of, *, on_tick=None, log_out: str | None, say=print):
-    """Fly a mission with the .tlog/.rrd recording (unless ``log_out`` is None);
-    returns (summary, report dict or None, recording or None)."""
-    from .mission import MissionFailed, Progress, fly
-
-    rec = None
-    if log_out is not None:
-        rec = Recording(args, log_out, stem=getattr(args, "log_stem", None))
-        link = rec.link
-        say(f"logging to {rec.tlog_path} and {rec.rrd_path}")
-    else:
-        link = _link(args)
-    report = None
-    try:
-        plan = plan_of(link)
-        tick = None if on_tick is None else (lambda st, el: on_tick(st, el, rec, link))
-        try:
-            summary = fly(link, plan, arm=args.arm, progress=Progress(), on_tick=tick, say=say)
-        except MissionFailed as exc:
-            from .mission import Summary
-
-            summary = Summary(False, str(exc), 0.0, None, None, 0)
-        if rec is not None:
-            rec.event(f"mission {'complete' if summary.completed else 'failed'}")
-    finally:
-        with shielded():
-            if rec is not None:
-                rec.close()
-            else:
-                link.close()
-    if rec is not None:
-        from .report import report_file
-
-        try:
-            report = report_file(str(rec.rrd_path))
-        except Exception as exc:  # noqa: BLE001 - the summary falls back to MAVLink figures
-            say(f"(no report from {rec.rrd_path}: {exc})")
-    return summary, report, rec
-
-
-def _center_latlon(link):
-    link.wait_for(("GLOBAL_POSITION_INT",), 3.0)
-    g = link.latest("GLOBAL_POSITION_INT")
-    if g is None:
-        raise RuntimeError("no position from the vehicle")
-    return g.lat * 1e-7, g.lon * 1e-7
-
-
 def cmd_mission(args) -> int:
     from .mission import circle_plan, hover_plan
 
@@ -369,14 +230,14 @@ def cmd_mission(args) -> int:
     else:
         def plan_of(link):
             return circle_plan(args.radius, args.speed, args.laps, args.alt,
-                               _center_latlon(link), sysid, land=not args.no_land)
+                               center_latlon(link), sysid, land=not args.no_land)
     log_out = None if args.no_log else args.log_dir
     try:
         summary, report, rec = run_logged_mission(args, plan_of, log_out=log_out)
     except Interrupted:
         sys.stderr.write(f"groundstation mission {args.kind}: interrupted\n")
         return 130
-    _print_summary(summary, report)
+    print_summary(summary, report)
     gaps = {} if rec is None else rec.gaps()
     if gaps:
         print("  zenoh      " + ", ".join(
@@ -400,7 +261,7 @@ def cmd_mission(args) -> int:
 def cmd_payload(args) -> int:
     from .sim_link import SimLinkError
 
-    with _sim(args) as sim:
+    with open_sim(args) as sim:
         try:
             rep = sim.drop_payload(args.mass, args.height, args.point,
                                    math.nan if args.at is None else args.at, args.timeout)
@@ -557,8 +418,8 @@ def main(argv: list[str] | None = None) -> int:
             args.signing = key_from_args(args.signing_key, args.signing_passphrase)
         except SigningKeyError as exc:
             fail(f"groundstation {args.cmd}", str(exc))
-    signal.signal(signal.SIGTERM, _interrupt)
-    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, interrupt)
     try:
         return args.func(args)
     except Interrupted:

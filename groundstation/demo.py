@@ -158,10 +158,10 @@ class Children:
 
 
 def run_demo(args) -> int:
-    from .cli import Interrupted, _center_latlon, _print_summary, run_logged_mission, shielded
     from .link import LinkError
     from .mission import circle_plan
     from .report import format_report
+    from .session import Interrupted, center_latlon, print_summary, run_logged_mission, shielded
     from .sim_link import SimLinkError
 
     out = Path(args.out)
@@ -182,7 +182,7 @@ def run_demo(args) -> int:
     def plan_of(link):
         _wait_ready(link, kids)
         return circle_plan(CIRCLE_RADIUS_M, CIRCLE_SPEED_M_S, CIRCLE_LAPS, HOVER_ALT_M,
-                           _center_latlon(link), 1 + args.instance, hold=HOVER_S)
+                           center_latlon(link), 1 + args.instance, hold=HOVER_S)
 
     def on_tick(st, elapsed, rec, link):
         kids.check()
@@ -204,7 +204,7 @@ def run_demo(args) -> int:
         kids.start(say)
         summary, report, rec = run_logged_mission(gs, plan_of, on_tick=on_tick,
                                                   log_out=str(out), say=say)
-        _print_summary(summary, report)
+        print_summary(summary, report)
         if report is not None:
             print(format_report(report))
         print(f"logs: {rec.tlog_path} {rec.rrd_path}")

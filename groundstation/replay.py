@@ -3,13 +3,13 @@
 A ``.tlog`` is converted to an ``.rrd`` next to it first
 (:func:`groundstation.tlog.tlog_to_rrd`). Then, for either:
 
-1. The file is read here first (:func:`groundstation.rrd.load_rrd`): a file that is not a
+1. The file is read here first (:func:`groundstation.flight.load_rrd`): a file that is not a
    flight log is refused with its reason before any viewer starts.
 2. The viewer (the ``rerun`` binary of the rerun-sdk wheel) is started on it, through
    :class:`groundstation.viewer.Viewer`, which asks the viewer what it loaded. A file
    that holds no blueprint of its own (its writer was killed before it closed the log)
-   gets the flight layout (:func:`groundstation.rrd.flight_blueprint`) from a blueprint
-   file (``.rbl``) written for it, opened beside it.
+   is opened as a copy with the flight layout
+   (:func:`groundstation.rrd_layout.flight_blueprint`) added (:func:`_with_layout`).
 3. The replay succeeds only when the viewer shows the file's recording (same recording
    id, a ``sim_time`` timeline covering the flight) with the flight layout's views
    (3D world and events, the time series, zoomed on the impact), and its data at the
@@ -30,6 +30,7 @@ import json
 import math
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,10 +38,11 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from .rrd import POSITION, POSITION_VIEW, flight_blueprint
+from .rrd_layout import POSITION, POSITION_VIEW, flight_blueprint
 from .viewer import Viewer, ViewerError
 
 LOAD_TIMEOUT_S = 60.0
+MERGE_TIMEOUT_S = 120.0
 #: After the data is in, how long the window gets to draw it and let its start-up
 #: notifications fade before the screenshot (they cover the top right for ~2 s).
 SETTLE_S = 3.0
@@ -131,7 +133,7 @@ class Shown:
     views: dict[str, str]          # view name -> view id
     p_W_at_cursor: list[float]     # /plots/position as the viewer has it at the cursor
     p_W_file: list[float]          # the same sample read from the file here
-    layout_from: str               # "file" or the sidecar .rbl's path
+    layout_from: str               # "file", or the .rbl merged into a copy (killed log)
     viewer: Viewer | None = None
 
 
@@ -139,8 +141,7 @@ def _file_facts(rrd: Path):
     """(flight, impact time or None, recording entry, has its own blueprint)."""
     import rerun as rr
 
-    from .report import impact_time
-    from .rrd import LogError, load_rrd
+    from .flight import LogError, impact_time, load_rrd
 
     try:
         flight = load_rrd(rrd)
@@ -177,20 +178,18 @@ def show(path: str | Path, *, headless: bool, keep_open: bool = False,
         raise ReplayError("no Vulkan driver for the headless renderer (Debian: apt install "
                           "mesa-vulkan-drivers)", exit_code=1)
     tmp = tempfile.TemporaryDirectory(prefix="replay-")
-    files = [str(rrd)]
-    layout_from = "file"
+    rbl, opened = None, rrd
     if not has_blueprint:
         rbl = Path(tmp.name) / (rrd.stem + ".rbl")
         flight_blueprint(t_imp).save(rec.application_id, str(rbl))
-        files.append(str(rbl))
-        layout_from = str(rbl)
-    v = Viewer(rerun_binary(), files, headless=headless,
+        opened = _with_layout(rrd, rbl, Path(tmp.name) / rrd.name)
+    v = Viewer(rerun_binary(), [str(opened)], headless=headless,
                window_size=WINDOW_SIZE if headless else None)
     try:
         try:
             v.start()
             shown = _check(v, flight, t_imp, rec, load_timeout_s)
-            shown.layout_from = layout_from
+            shown.layout_from = "file" if rbl is None else str(rbl)
             shown.viewer = v if keep_open else None
             return shown
         except ViewerError as exc:
@@ -199,6 +198,27 @@ def show(path: str | Path, *, headless: bool, keep_open: bool = False,
         if not keep_open:
             v.close()
         tmp.cleanup()
+
+
+def _with_layout(rrd: Path, rbl: Path, out: Path) -> Path:
+    """A copy of ``rrd`` with the blueprint ``rbl`` in it (``rerun rrd merge``).
+
+    Not the two files side by side: the viewer registers each file with its local
+    catalog on its own, and the layout was then sometimes lost to the heuristic one
+    (seen in 1 of ~10 runs); nor the layout opened later (``viewer_open``), which the
+    viewer never applied to the recording (its application id becomes the catalog's).
+    """
+    cmd = [rerun_binary(), "rrd", "merge", "--continue-on-error", str(rrd), str(rbl),
+           "-o", str(out)]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=MERGE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        raise ReplayError(f"{rrd}: adding the flight layout took over {MERGE_TIMEOUT_S:g} s",
+                          exit_code=1) from None
+    if r.returncode != 0 or not out.exists():
+        tail = (r.stderr.strip().splitlines() or ["no output"])[-1]
+        raise ReplayError(f"{rrd}: adding the flight layout failed: {tail}", exit_code=1)
+    return out
 
 
 def _check(v: Viewer, flight, t_imp, rec, load_timeout_s: float) -> Shown:
@@ -278,7 +298,7 @@ def _blueprint_views(bp):
 def _summary(s: Shown) -> str:
     at = f"the impact, {s.cursor_s:.3f} s" if s.impact_s is not None else \
         f"the end, {s.cursor_s:.3f} s (no impact in this flight)"
-    layout = "its own blueprint" if s.layout_from == "file" else "the flight layout (.rbl)"
+    layout = "its own blueprint" if s.layout_from == "file" else "the flight layout, added"
     return (f"recording {s.recording_id}, sim_time {s.t_range_s[0]:.2f}-{s.t_range_s[1]:.2f} s, "
             f"{len(s.views)} views from {layout}, paused at {at}")
 

@@ -19,75 +19,19 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.messages import PAYLOAD_ATTACHED
-
-from .rrd import Flight, LogError, load_rrd, tilt_deg
+from .flight import (  # noqa: F401 - tracking_errors and impact_time: the report's own terms
+    TLOG_MAX_GAP_S,
+    Flight,
+    LogError,
+    impact_time,
+    load_rrd,
+    tilt_deg,
+    tracking_errors,
+)
 
 #: Recovery threshold floor, m, and the hold time, s (see :func:`recovery_time`).
 RECOVERY_FLOOR_M = 0.05
 RECOVERY_HOLD_S = 1.0
-#: A .tlog position sample further than this from every reference sample is not paired.
-TLOG_MAX_GAP_S = 0.25
-
-
-def tracking_errors(flight: Flight) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t, e_p, e_v) of the paired samples, in truth order (see the module docstring)."""
-    if not len(flight.t_truth) or not len(flight.t_status):
-        z = np.zeros(0)
-        return z, z, z
-    if flight.source == "tlog":
-        return _interp_errors(flight)
-    ks = np.round(flight.t_status * 1e6).astype(np.int64)
-    order = np.argsort(ks, kind="stable")
-    sk = ks[order]
-    last = np.ones(len(sk), dtype=bool)
-    last[:-1] = sk[1:] != sk[:-1]  # the dict of metrics() keeps the last status per key
-    uk, ui = sk[last], order[last]
-    kt = np.round(flight.t_truth * 1e6).astype(np.int64)
-    pos = np.clip(np.searchsorted(uk, kt), 0, len(uk) - 1)
-    hit = uk[pos] == kt
-    i, j = np.nonzero(hit)[0], ui[pos[hit]]
-    e_p = np.linalg.norm(flight.p_W[i] - flight.p_ref_W[j], axis=1)
-    e_v = np.linalg.norm(flight.v_W[i] - flight.v_ref_W[j], axis=1)
-    return flight.t_truth[i], e_p, e_v
-
-
-def _interp_errors(flight: Flight):
-    ts = flight.t_status
-    ok = np.isfinite(flight.p_ref_W).all(axis=1)
-    ts, p_ref, v_ref = ts[ok], flight.p_ref_W[ok], flight.v_ref_W[ok]
-    if not len(ts):
-        z = np.zeros(0)
-        return z, z, z
-    t = flight.t_truth
-    pos = np.clip(np.searchsorted(ts, t), 1, max(1, len(ts) - 1))
-    gap = np.minimum(np.abs(t - ts[pos - 1]), np.abs(ts[np.minimum(pos, len(ts) - 1)] - t))
-    use = (t >= ts[0]) & (t <= ts[-1]) & (gap <= TLOG_MAX_GAP_S)
-    t = t[use]
-    pr = np.stack([np.interp(t, ts, p_ref[:, k]) for k in range(3)], axis=1)
-    e_p = np.linalg.norm(flight.p_W[use] - pr, axis=1)
-    if np.isfinite(v_ref).all():
-        vr = np.stack([np.interp(t, ts, v_ref[:, k]) for k in range(3)], axis=1)
-        e_v = np.linalg.norm(flight.v_W[use] - vr, axis=1)
-    else:
-        e_v = np.full(len(t), np.nan)
-    return t, e_p, e_v
-
-
-def impact_time(flight: Flight) -> float | None:
-    """The first truth sample with payload_state == attached; None if there is none.
-
-    Without payload states (a .tlog) the first event whose text mentions "impact".
-    """
-    if flight.payload_state is not None:
-        idx = np.nonzero(flight.payload_state == PAYLOAD_ATTACHED)[0]
-        return float(flight.t_truth[idx[0]]) if len(idx) else None
-    for t, text in flight.events:
-        if "impact" in text.lower():
-            return float(t)
-    return None
-
-
 def recovery_threshold(t: np.ndarray, e_p: np.ndarray, t_impact: float) -> float:
     """e_thr = max(5 cm, 2 median(e_p before the impact) + 1 cm), m."""
     pre = e_p[t < t_impact]
@@ -218,7 +162,7 @@ def format_report(d: dict) -> str:
 
 
 def report_file(path: str | Path) -> dict:
-    """:func:`compute_report` of an ``.rrd`` (:func:`~groundstation.rrd.load_rrd`) or a
+    """:func:`compute_report` of an ``.rrd`` (:func:`~groundstation.flight.load_rrd`) or a
     ``.tlog`` (:func:`~groundstation.tlog.read_tlog`), by suffix; LogError otherwise."""
     p = Path(path)
     if not p.exists():

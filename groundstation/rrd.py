@@ -12,63 +12,8 @@ then has no footer, which readers accept (:func:`load_rrd` reports it in
 ``Flight.finalised``). :meth:`RrdLogger.close` (safe from a signal handler) flushes
 and disconnects, which writes the footer.
 
-Timeline: ``sim_time``, a duration in seconds (stored as integer ns, the sample's ``t``
-rounded to the nearest ns). World frame ENU, body FLU, SI units unless named otherwise.
-
-Entities (the paths are an interface: tests, reports and the ground station use them):
-
-==============================  =====================================  ===============
-entity                          content                                rate
-==============================  =====================================  ===============
-``world``                       ViewCoordinates RIGHT_HAND_Z_UP        static
-``world/vehicle``               Transform3D: p_W, q_WB (xyzw)          ~50 Hz
-``world/vehicle/frame``         LineStrips3D arms + rotor discs (B)    static
-``world/vehicle/rotors``        Arrows3D f_rotor along z_B at the      ~50 Hz
-                                rotors, 0.05 m/N
-``world/trajectory/true``       LineStrips3D of the path so far        re-sent, see
-``world/trajectory/reference``  LineStrips3D of the reference so far   :class:`_Trail`
-``world/payload``               Points3D payload_p_W (falling orange,  ~50 Hz
-                                attached red; empty when none)
-``world/impact``                Points3D where the payload attached    once
-``world/nmpc/prediction``       LineStrips3D x_pred[:, 0:3]            ~10 Hz
-``plots/position``              Scalars x, y, z (m)                    every sample
-``plots/position_ref``          Scalars p_ref_W (m)                    every sample
-``plots/velocity``              Scalars v_W (m/s)                      every sample
-``plots/velocity_ref``          Scalars v_ref_W (m/s)                  every sample
-``plots/position_error``        ||p_W - p_ref_W|| (m), matched by t    every sample
-``plots/velocity_error``        ||v_W - v_ref_W|| (m/s)                every sample
-``plots/attitude``              roll, pitch, yaw (deg, ZYX of q_WB)    every sample
-``plots/body_rate``             omega_B (rad/s)                        every sample
-``plots/rotors/command``        u_rotor_N (status), N                  every sample
-``plots/rotors/thrust``         f_rotor (truth), N                     every sample
-``plots/thrust/collective``     T_d_N, T_a_N                           every sample
-``plots/adaptation/k_t``        k_t                                    every sample
-``plots/adaptation/gamma``      gamma (8)                              every sample
-``plots/error/e_v``             e_v_W (m/s)                            every sample
-``plots/error/e_omega``         e_omega_B (rad/s)                      every sample
-``plots/nmpc/solve_ms``         nmpc_solve_s * 1000, when nmpc_ran     NMPC rate
-``plots/payload_state``         0 none, 1 falling, 2 attached          every sample
-``plots/mass``                  mass_kg                                every sample
-``state/q_WB``                  q_WB [w, x, y, z], exact (for reports) every sample
-``events``                      TextLog (add_event, payload changes)   as they come
-``meta``                        AnyValues source ("rrd": truth and     static
-                                status; "tlog": MAVLink telemetry)
-==============================  =====================================  ===============
-
-The position error is matched exactly as ``bench.sitl_pair.metrics`` does: truth and
-status samples with the same ``round(t * 1e6)`` (us); unmatched samples wait up to
-:data:`MATCH_WINDOW_S` for their partner (the two streams arrive on different threads).
-
-The file holds one recording and, once :meth:`RrdLogger.close` has run, exactly one
-blueprint (3D view of ``world``, the events, and time series of position/velocity vs
-reference, tracking error, attitude, body rate, rotors, k_t, gamma, e_v, e_omega, NMPC
-solve time, payload/mass), written at the end: when the payload attached, every time
-axis is zoomed on [impact - 1 s, impact + 4 s] and that window is selected in the time
-panel. One blueprint, not one at the start and another at the impact: rerun 0.46
-registers each store of a file with its local catalog on its own, and a file of three
-stores (two blueprints) is the one the viewer was seen to refuse ("Data source finished
-without loading a recording", issue 14). A log whose writer was killed has no
-blueprint; ``groundstation replay`` then opens the layout beside it (an ``.rbl``).
+The layout (timeline, entity paths, series, the blueprint) is
+:mod:`groundstation.rrd_layout`; the reader is :mod:`groundstation.flight`.
 """
 
 from __future__ import annotations
@@ -80,14 +25,11 @@ import math
 import threading
 import time
 import uuid
-import warnings
 import weakref
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from protocols.messages import (
     PAYLOAD_ATTACHED,
@@ -98,177 +40,59 @@ from protocols.messages import (
     TruthMsg,
 )
 
+from .flight import rpy_deg
+from .rrd_layout import (
+    ATTITUDE,
+    BODY_RATE,
+    COLLECTIVE,
+    E_OMEGA,
+    E_V,
+    EVENTS,
+    GAMMA,
+    IMPACT,
+    K_T,
+    MASS,
+    MATCH_WINDOW_S,
+    META,
+    NMPC_PREDICTION,
+    NMPC_SOLVE_MS,
+    PAYLOAD,
+    PAYLOAD_STATE,
+    POSITION,
+    POSITION_ERROR,
+    POSITION_REF,
+    PROP_RADIUS_M,
+    Q_WB,
+    ROTOR_COLORS,
+    ROTOR_COMMAND,
+    ROTOR_THRUST,
+    SERIES,
+    TIMELINE,
+    TRAJ_REF,
+    TRAJ_TRUE,
+    VEHICLE,
+    VEHICLE_FRAME,
+    VEHICLE_ROTORS,
+    VELOCITY,
+    VELOCITY_ERROR,
+    VELOCITY_REF,
+    WORLD,
+    flight_blueprint,
+)
+
 log = logging.getLogger(__name__)
-
-TIMELINE = "sim_time"
-
-WORLD = "world"
-VEHICLE = "world/vehicle"
-VEHICLE_FRAME = "world/vehicle/frame"
-VEHICLE_ROTORS = "world/vehicle/rotors"
-TRAJ_TRUE = "world/trajectory/true"
-TRAJ_REF = "world/trajectory/reference"
-PAYLOAD = "world/payload"
-IMPACT = "world/impact"
-NMPC_PREDICTION = "world/nmpc/prediction"
-POSITION = "plots/position"
-POSITION_REF = "plots/position_ref"
-VELOCITY = "plots/velocity"
-VELOCITY_REF = "plots/velocity_ref"
-POSITION_ERROR = "plots/position_error"
-VELOCITY_ERROR = "plots/velocity_error"
-ATTITUDE = "plots/attitude"
-BODY_RATE = "plots/body_rate"
-ROTOR_COMMAND = "plots/rotors/command"
-ROTOR_THRUST = "plots/rotors/thrust"
-COLLECTIVE = "plots/thrust/collective"
-K_T = "plots/adaptation/k_t"
-GAMMA = "plots/adaptation/gamma"
-E_V = "plots/error/e_v"
-E_OMEGA = "plots/error/e_omega"
-NMPC_SOLVE_MS = "plots/nmpc/solve_ms"
-PAYLOAD_STATE = "plots/payload_state"
-MASS = "plots/mass"
-Q_WB = "state/q_WB"
-EVENTS = "events"
-META = "meta"
-
-#: Where the 3D view's camera starts, and what it looks at, m (ENU): the missions fly
-#: within ~3 m of the origin at 1-3 m altitude (hover at 2 m, a 2 m circle); the default
-#: camera fits the data's bounding box, which at the impact is the take-off column alone.
-EYE_POSITION_W = [-1.6, -2.2, 2.6]
-EYE_TARGET_W = [0.3, 0.3, 1.4]
-
-#: The name of the blueprint's position plot (replay reads the data back through it).
-POSITION_VIEW = "Position vs reference (m)"
-
-#: Every entity RrdLogger writes (3D ones only while there is something to show).
-ENTITIES = (WORLD, VEHICLE, VEHICLE_FRAME, VEHICLE_ROTORS, TRAJ_TRUE, TRAJ_REF, PAYLOAD,
-            IMPACT, NMPC_PREDICTION, POSITION, POSITION_REF, VELOCITY, VELOCITY_REF,
-            POSITION_ERROR, VELOCITY_ERROR, ATTITUDE, BODY_RATE, ROTOR_COMMAND, ROTOR_THRUST,
-            COLLECTIVE, K_T, GAMMA, E_V, E_OMEGA, NMPC_SOLVE_MS, PAYLOAD_STATE, MASS, Q_WB,
-            EVENTS, META)
-
-#: How long an unmatched truth or status sample waits for its partner, s of sim time.
-MATCH_WINDOW_S = 2.0
-#: Radius drawn for each rotor disc (15-inch propellers), m.
-PROP_RADIUS_M = 0.19
-
-_XYZ = [[230, 60, 60], [60, 180, 60], [60, 110, 230]]
-_XYZ_REF = [[250, 170, 170], [170, 230, 170], [170, 200, 250]]
-_ROTOR_COLORS = [[230, 60, 60], [240, 150, 40], [60, 110, 230], [150, 90, 220]]
-_GAMMA_NAMES = ["J11", "J22", "J33", "J12", "J23", "J13", "tau_CoM1", "tau_CoM2"]
-
-#: Series names, colours and widths of every Scalars entity (sent once, static).
-SERIES: dict[str, tuple[list[str], list | None, float]] = {
-    POSITION: (["x", "y", "z"], _XYZ, 2.0),
-    POSITION_REF: (["x_ref", "y_ref", "z_ref"], _XYZ_REF, 1.0),
-    VELOCITY: (["vx", "vy", "vz"], _XYZ, 2.0),
-    VELOCITY_REF: (["vx_ref", "vy_ref", "vz_ref"], _XYZ_REF, 1.0),
-    POSITION_ERROR: (["|p - p_ref| (m)"], [[230, 60, 60]], 2.0),
-    VELOCITY_ERROR: (["|v - v_ref| (m/s)"], [[60, 110, 230]], 1.0),
-    ATTITUDE: (["roll", "pitch", "yaw"], _XYZ, 1.5),
-    BODY_RATE: (["omega_x", "omega_y", "omega_z"], _XYZ, 1.0),
-    ROTOR_COMMAND: (["u1", "u2", "u3", "u4"], _ROTOR_COLORS, 1.0),
-    ROTOR_THRUST: (["f1", "f2", "f3", "f4"], _ROTOR_COLORS, 2.0),
-    COLLECTIVE: (["T_d", "T_a"], [[120, 120, 120], [230, 60, 60]], 1.5),
-    K_T: (["k_t"], [[230, 60, 60]], 1.5),
-    GAMMA: (_GAMMA_NAMES, None, 1.0),
-    E_V: (["e_vx", "e_vy", "e_vz"], _XYZ, 1.0),
-    E_OMEGA: (["e_omega_x", "e_omega_y", "e_omega_z"], _XYZ, 1.0),
-    NMPC_SOLVE_MS: (["solve (ms)"], [[150, 90, 220]], 1.0),
-    PAYLOAD_STATE: (["payload (0 none, 1 falling, 2 attached)"], [[240, 150, 40]], 1.5),
-    MASS: (["mass (kg)"], [[120, 120, 120]], 1.5),
-    Q_WB: (["w", "x", "y", "z"], None, 1.0),
-}
-
-
-class LogError(ValueError):
-    """A file that is not a flight log this module can read (the message names the file)."""
-
-
-# --- blueprint ----------------------------------------------------------------------------
-
-
-def flight_blueprint(impact_t: float | None = None) -> rrb.Blueprint:
-    """The layout: 3D world and events on the left, a grid of time series on the right.
-
-    With ``impact_t`` every time axis shows [impact_t - 1, impact_t + 4] s and the time
-    panel selects that window.
-    """
-    axis = {}
-    selection = None
-    if impact_t is not None:
-        t0, t1 = max(0.0, impact_t - 1.0), impact_t + 4.0
-        axis = {"axis_x": rrb.TimeAxis(
-            link="Independent",
-            view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.absolute(seconds=t0),
-                                     end=rrb.TimeRangeBoundary.absolute(seconds=t1)))}
-        selection = rr.encodings.AbsoluteTimeRange(rr.TimeInt(seconds=t0), rr.TimeInt(seconds=t1))
-
-    def plot(name: str, *contents: str) -> rrb.TimeSeriesView:
-        return rrb.TimeSeriesView(name=name, origin="/", contents=list(contents), **axis)
-
-    plots = rrb.Grid(
-        plot(POSITION_VIEW, POSITION, POSITION_REF),
-        plot("Velocity vs reference (m/s)", VELOCITY, VELOCITY_REF),
-        plot("Tracking error", POSITION_ERROR, VELOCITY_ERROR),
-        plot("Attitude (deg)", ATTITUDE),
-        plot("Body rate (rad/s)", BODY_RATE),
-        plot("Rotors: command, thrust (N)", ROTOR_COMMAND, ROTOR_THRUST),
-        plot("Thrust MRAC k_t", K_T),
-        plot("Rate MRAC gamma", GAMMA),
-        plot("e_v (m/s)", E_V),
-        plot("e_omega (rad/s)", E_OMEGA),
-        plot("NMPC solve (ms)", NMPC_SOLVE_MS),
-        plot("Payload state, mass (kg)", PAYLOAD_STATE, MASS),
-        grid_columns=3,
-    )
-    left = rrb.Vertical(
-        rrb.Spatial3DView(name="World (ENU)", origin=WORLD, eye_controls=rrb.EyeControls3D(
-            position=EYE_POSITION_W, look_target=EYE_TARGET_W, eye_up=[0.0, 0.0, 1.0])),
-        rrb.TextLogView(name="Events", origin=EVENTS),
-        row_shares=[3, 1],
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(left, plots, column_shares=[2, 3]),
-        rrb.TimePanel(state="expanded", timeline=TIMELINE, time_selection=selection),
-        collapse_panels=False,
-    )
 
 
 # --- helpers ------------------------------------------------------------------------------
 
 
-def _ns(t) -> np.ndarray:
+def ns(t) -> np.ndarray:
     """Sim time (s) -> int64 ns, rounded to the nearest ns."""
     return np.round(np.asarray(t, dtype=float) * 1e9).astype(np.int64)
 
 
 def _time(t_ns: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn(TIMELINE, duration=t_ns.astype("timedelta64[ns]"))
-
-
-def rpy_deg(q_WB: np.ndarray) -> np.ndarray:
-    """(n, 3) roll, pitch, yaw in degrees (ZYX Euler angles of q_WB = [w, x, y, z]).
-
-    roll = atan2(2(wx + yz), 1 - 2(x^2 + y^2)), pitch = asin(2(wy - zx)),
-    yaw = atan2(2(wz + xy), 1 - 2(y^2 + z^2)).
-    """
-    q = np.asarray(q_WB, dtype=float).reshape(-1, 4)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.degrees(np.stack([roll, pitch, yaw], axis=1))
-
-
-def tilt_deg(q_WB: np.ndarray) -> np.ndarray:
-    """Angle between z_B and z_W, deg: acos(R_33) with R_33 = 1 - 2(x^2 + y^2) / |q|^2."""
-    q = np.asarray(q_WB, dtype=float).reshape(-1, 4)
-    n2 = np.einsum("ij,ij->i", q, q)
-    r33 = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2) / np.where(n2 > 0, n2, 1.0)
-    return np.degrees(np.arccos(np.clip(r33, -1.0, 1.0)))
 
 
 class _Decimator:
@@ -414,7 +238,7 @@ class _Matcher:
 X650_ROTORS_B = ((0.23, -0.23, 0.0), (-0.23, -0.23, 0.0), (-0.23, 0.23, 0.0), (0.23, 0.23, 0.0))
 
 
-def _rotor_positions_B(airframe) -> np.ndarray:
+def rotor_positions_B(airframe) -> np.ndarray:
     if airframe is None:
         airframe = X650_ROTORS_B
     if hasattr(airframe, "rotor_positions_B"):
@@ -425,7 +249,7 @@ def _rotor_positions_B(airframe) -> np.ndarray:
 # --- the column writer --------------------------------------------------------------------
 
 
-class _Writer:
+class Writer:
     """Writes arrays (one group of entities per method) into a RecordingStream as columns.
 
     Not thread-safe; :class:`RrdLogger` serialises the calls. Every time array is in
@@ -467,7 +291,7 @@ class _Writer:
             arms.append(np.stack([r[0] + PROP_RADIUS_M * np.cos(circle),
                                   r[1] + PROP_RADIUS_M * np.sin(circle),
                                   np.full_like(circle, r[2])], axis=1))
-            arm_colors.append(_ROTOR_COLORS[i])
+            arm_colors.append(ROTOR_COLORS[i])
         rec.log(VEHICLE_FRAME, rr.LineStrips3D(arms, colors=arm_colors, radii=0.008),
                 static=True)
 
@@ -492,7 +316,7 @@ class _Writer:
     def _strips(self, path: str, items: list[tuple[float, np.ndarray]], color, radius) -> None:
         if not items:
             return
-        t_ns = _ns([t for t, _ in items])
+        t_ns = ns([t for t, _ in items])
         n = len(items)
         self.rec.send_columns(path, indexes=[_time(t_ns)], columns=rr.LineStrips3D.columns(
             strips=[s for _, s in items], colors=[color] * n, radii=[radius] * n))
@@ -500,7 +324,7 @@ class _Writer:
     # truth side
     def position(self, t: np.ndarray, p_W: np.ndarray, v_W: np.ndarray | None,
                  t_ns: np.ndarray | None = None) -> None:
-        t_ns = _ns(t) if t_ns is None else t_ns
+        t_ns = ns(t) if t_ns is None else t_ns
         self.scalars(POSITION, t_ns, p_W)
         if v_W is not None:
             self.scalars(VELOCITY, t_ns, v_W)
@@ -509,7 +333,7 @@ class _Writer:
 
     def attitude(self, t: np.ndarray, q_WB: np.ndarray, omega_B: np.ndarray | None = None,
                  t_ns: np.ndarray | None = None) -> None:
-        t_ns = _ns(t) if t_ns is None else t_ns
+        t_ns = ns(t) if t_ns is None else t_ns
         self.scalars(ATTITUDE, t_ns, rpy_deg(q_WB))
         self.scalars(Q_WB, t_ns, q_WB)
         if omega_B is not None:
@@ -522,7 +346,7 @@ class _Writer:
             q_WB).all(axis=1)
         if not keep.any():
             return
-        tc = _time(_ns(t[keep]))
+        tc = _time(ns(t[keep]))
         q = q_WB[keep]
         self.rec.send_columns(VEHICLE, indexes=[tc], columns=rr.Transform3D.columns(
             translation=p_W[keep], quaternion=np.ascontiguousarray(q[:, [1, 2, 3, 0]])))
@@ -532,7 +356,7 @@ class _Writer:
             vec = np.zeros((n * 4, 3))
             vec[:, 2] = f.reshape(-1) * self.thrust_scale
             org = np.tile(self.rotors_B, (n, 1))
-            col = np.tile(np.asarray(_ROTOR_COLORS, dtype=np.uint8), (n, 1))
+            col = np.tile(np.asarray(ROTOR_COLORS, dtype=np.uint8), (n, 1))
             self.rec.send_columns(VEHICLE_ROTORS, indexes=[tc], columns=rr.Arrows3D.columns(
                 vectors=vec, origins=org, colors=col, radii=np.full(n * 4, 0.01)
             ).partition(np.full(n, 4)))
@@ -540,7 +364,7 @@ class _Writer:
     def payload(self, t: np.ndarray, p_W: np.ndarray, state: np.ndarray,
                 payload_p_W: np.ndarray, mass_kg: np.ndarray | None,
                 t_ns: np.ndarray | None = None) -> None:
-        t_ns = _ns(t) if t_ns is None else t_ns
+        t_ns = ns(t) if t_ns is None else t_ns
         state = np.asarray(state, dtype=np.int64)
         self.scalars(PAYLOAD_STATE, t_ns, state.astype(float))
         if mass_kg is not None:
@@ -558,7 +382,7 @@ class _Writer:
                              f"({at[0]:.2f}, {at[1]:.2f}, {at[2]:.2f}) m")
                 if self.impact_t is None:
                     self.impact_t = ti
-                    self.rec.send_columns(IMPACT, indexes=[_time(_ns([ti]))],
+                    self.rec.send_columns(IMPACT, indexes=[_time(ns([ti]))],
                                           columns=rr.Points3D.columns(
                                               positions=at[None, :], colors=[[255, 0, 0]],
                                               radii=[0.06], labels=[f"impact {ti:.3f} s"]))
@@ -602,7 +426,7 @@ class _Writer:
     # status side
     def reference(self, t: np.ndarray, p_ref_W: np.ndarray, v_ref_W: np.ndarray | None,
                   t_ns: np.ndarray | None = None) -> None:
-        t_ns = _ns(t) if t_ns is None else t_ns
+        t_ns = ns(t) if t_ns is None else t_ns
         self.scalars(POSITION_REF, t_ns, p_ref_W)
         if v_ref_W is not None:
             self.scalars(VELOCITY_REF, t_ns, v_ref_W)
@@ -613,7 +437,7 @@ class _Writer:
              x_pred: list | None = None) -> None:
         ran = np.asarray(ran, dtype=bool)
         if ran.any():
-            self.scalars(NMPC_SOLVE_MS, _ns(t[ran]), 1e3 * np.asarray(solve_s)[ran])
+            self.scalars(NMPC_SOLVE_MS, ns(t[ran]), 1e3 * np.asarray(solve_s)[ran])
         if x_pred is None:
             return
         has = np.array([x is not None for x in x_pred], dtype=bool)
@@ -641,7 +465,7 @@ class _Writer:
     def events(self, t: np.ndarray, texts: list[str], levels: list[str]) -> None:
         if not texts:
             return
-        self.rec.send_columns(EVENTS, indexes=[_time(_ns(t))],
+        self.rec.send_columns(EVENTS, indexes=[_time(ns(t))],
                               columns=rr.TextLog.columns(text=texts, level=levels))
 
     def finish(self) -> None:
@@ -659,13 +483,13 @@ def _segments(t: np.ndarray) -> list[slice]:
     return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def _write_truth(w: _Writer, msgs: list[TruthMsg]) -> None:
+def _write_truth(w: Writer, msgs: list[TruthMsg]) -> None:
     t_all = np.fromiter((m.t for m in msgs), float, len(msgs))
     for seg in _segments(t_all):
         ms = msgs[seg]
         t = t_all[seg]
         w.check_time("truth", float(t[0]))
-        t_ns = _ns(t)
+        t_ns = ns(t)
         p = np.array([m.p_W for m in ms], dtype=float)
         v = np.array([m.v_W for m in ms], dtype=float)
         q = np.array([m.q_WB for m in ms], dtype=float)
@@ -682,13 +506,13 @@ def _write_truth(w: _Writer, msgs: list[TruthMsg]) -> None:
         w.match(truth=(t, p, v))
 
 
-def _write_status(w: _Writer, msgs: list[ControlStatusMsg]) -> None:
+def _write_status(w: Writer, msgs: list[ControlStatusMsg]) -> None:
     t_all = np.fromiter((m.t for m in msgs), float, len(msgs))
     for seg in _segments(t_all):
         ms = msgs[seg]
         t = t_all[seg]
         w.check_time("status", float(t[0]))
-        t_ns = _ns(t)
+        t_ns = ns(t)
         n = len(ms)
         p_ref = np.array([m.p_ref_W for m in ms], dtype=float)
         v_ref = np.array([m.v_ref_W for m in ms], dtype=float)
@@ -750,7 +574,7 @@ class RrdLogger:
         self._rec.save(str(self.path))  # the blueprint comes at close (module docstring)
         if recording_name:
             self._rec.send_recording_name(recording_name)
-        self._w = _Writer(self._rec, _rotor_positions_B(airframe),
+        self._w = Writer(self._rec, rotor_positions_B(airframe),
                           thrust_scale_m_per_N=thrust_scale_m_per_N, pose_rate_hz=pose_rate_hz,
                           path_rate_hz=path_rate_hz, prediction_rate_hz=prediction_rate_hz)
         self._w.static()
@@ -925,274 +749,3 @@ class RrdLogger:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-# --- reading back -------------------------------------------------------------------------
-
-
-@dataclass
-class Flight:
-    """One flight's arrays, from an ``.rrd`` (:func:`load_rrd`) or a ``.tlog``.
-
-    Truth side at ``t_truth`` (s): ``p_W``, ``v_W`` (n, 3), ``payload_state`` (n,) int
-    and ``mass_kg`` (n,) (None when the log has no such data, e.g. a .tlog). Attitude
-    at ``t_att``: ``q_WB`` (k, 4) [w, x, y, z] (in an .rrd, t_att == t_truth). Status
-    side at ``t_status``: ``p_ref_W``, ``v_ref_W`` (m, 3), ``k_t`` (m,) (NaN when
-    absent). NMPC solves at ``t_nmpc``: ``nmpc_solve_s``. Rotor commands at ``t_rotor``:
-    ``u_rotor_N`` (r, 4). ``events``: (t, text) in time order, ``event_levels`` beside
-    them. ``source`` says where the data came from: "rrd" (truth and controller status,
-    :class:`RrdLogger`) or "tlog" (MAVLink telemetry, also after
-    :func:`groundstation.tlog.tlog_to_rrd`), which decides how errors are paired
-    (:func:`groundstation.report.tracking_errors`). ``finalised`` is False for an .rrd
-    whose writer never closed it (killed), which still holds everything flushed.
-    """
-
-    path: str
-    source: str
-    t_truth: np.ndarray
-    p_W: np.ndarray
-    v_W: np.ndarray
-    t_att: np.ndarray
-    q_WB: np.ndarray
-    payload_state: np.ndarray | None
-    mass_kg: np.ndarray | None
-    t_status: np.ndarray
-    p_ref_W: np.ndarray
-    v_ref_W: np.ndarray
-    k_t: np.ndarray
-    t_nmpc: np.ndarray
-    nmpc_solve_s: np.ndarray
-    t_rotor: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    u_rotor_N: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
-    events: list[tuple[float, str]] = field(default_factory=list)
-    event_levels: list[str] = field(default_factory=list)
-    finalised: bool = True
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.t_truth[-1] - self.t_truth[0]) if len(self.t_truth) else 0.0
-
-
-def _list_values(col, width: int | None, path: str) -> np.ndarray:
-    """A list<float> arrow column (one list per row) -> (n, width) float64; null -> NaN."""
-    import pyarrow as pa
-
-    if isinstance(col, pa.ChunkedArray):
-        col = col.combine_chunks()
-    n = len(col)
-    offsets = np.asarray(col.offsets)
-    lens = np.diff(offsets)
-    if width is None:
-        width = int(lens.max()) if n else 1
-    if col.null_count == 0 and n and (lens == width).all():
-        vals = np.asarray(col.flatten().to_numpy(zero_copy_only=False), dtype=float)
-        return vals.reshape(n, width)
-    out = np.full((n, width), np.nan)
-    for i, row in enumerate(col.to_pylist()):
-        if row:
-            k = min(width, len(row))
-            out[i, :k] = [np.nan if x is None else x for x in row[:k]]
-    return out
-
-
-class _Chunks:
-    """The temporal chunks of one recording, by entity path (no leading slash)."""
-
-    def __init__(self, path: Path, chunks):
-        self.path = path
-        self.by_entity: dict[str, list] = collections.defaultdict(list)
-        self.static: dict[str, list] = collections.defaultdict(list)
-        for c in chunks:
-            if c.is_static:
-                self.static[c.entity_path.lstrip("/")].append(c)
-            elif TIMELINE in c.timeline_names:
-                self.by_entity[c.entity_path.lstrip("/")].append(c)
-
-    def has(self, entity: str) -> bool:
-        return entity in self.by_entity
-
-    def series(self, entity: str, component: str, width: int | None = None):
-        """(t_ns, values (n, width)) of a component, sorted by time (stable)."""
-        ts, vs = [], []
-        for c in self.by_entity.get(entity, ()):
-            rb = c.to_record_batch()
-            if component not in rb.schema.names:
-                continue
-            ts.append(np.asarray(rb.column(TIMELINE).to_numpy()).astype("timedelta64[ns]")
-                      .astype(np.int64))
-            vs.append(rb.column(component))
-        if not ts:
-            return np.zeros(0, np.int64), np.zeros((0, width or 1))
-        t = np.concatenate(ts)
-        if width is None:
-            width = max(int(np.diff(np.asarray(v.offsets)).max(initial=1)) for v in vs)
-        v = np.concatenate([_list_values(x, width, entity) for x in vs])
-        order = np.argsort(t, kind="stable")
-        return t[order], v[order]
-
-    def static_text(self, entity: str, component: str) -> str | None:
-        for c in self.static.get(entity, ()):
-            rb = c.to_record_batch()
-            if component in rb.schema.names:
-                vals = rb.column(component).to_pylist()
-                if vals and vals[-1]:
-                    return str(vals[-1][0])
-        return None
-
-    def texts(self, entity: str) -> list[tuple[int, str, str]]:
-        out = []
-        for c in self.by_entity.get(entity, ()):
-            rb = c.to_record_batch()
-            if "TextLog:text" not in rb.schema.names:
-                continue
-            t = np.asarray(rb.column(TIMELINE).to_numpy()).astype("timedelta64[ns]").astype(
-                np.int64)
-            text = rb.column("TextLog:text").to_pylist()
-            lvl = (rb.column("TextLog:level").to_pylist() if "TextLog:level" in rb.schema.names
-                   else [None] * len(text))
-            for ti, tx, lv in zip(t.tolist(), text, lvl, strict=True):
-                out.append((ti, " ".join(tx or []), (lv or ["INFO"])[0]))
-        out.sort(key=lambda e: e[0])
-        return out
-
-
-def _align(t_src: np.ndarray, v_src: np.ndarray, t_dst: np.ndarray) -> np.ndarray:
-    """Values of a series at the times ``t_dst`` (exact ns match; NaN where missing)."""
-    if len(t_src) == len(t_dst) and np.array_equal(t_src, t_dst):
-        return v_src
-    out = np.full((len(t_dst),) + v_src.shape[1:], np.nan)
-    if not len(t_src):
-        return out
-    pos = np.clip(np.searchsorted(t_src, t_dst), 0, len(t_src) - 1)
-    hit = t_src[pos] == t_dst
-    out[hit] = v_src[pos[hit]]
-    return out
-
-
-def load_rrd(path: str | Path) -> Flight:
-    """Read an ``.rrd`` written by :class:`RrdLogger` (or :func:`groundstation.tlog.tlog_to_rrd`).
-
-    Raises :class:`LogError` naming the file when it is missing, empty, not a Rerun
-    file, or has no ``plots/position`` series. A file whose writer was killed (no
-    footer) is read all the same, ``Flight.finalised`` False.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise LogError(f"{p}: no such file")
-    if not p.is_file():
-        raise LogError(f"{p}: not a file")
-    if p.stat().st_size == 0:
-        raise LogError(f"{p}: empty file, not a Rerun .rrd")
-    finalised = True
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            reader = rr.chunk.RrdReader(p)
-            if not reader.recordings():
-                raise LogError(f"{p}: a Rerun file without a recording (no flight data)")
-            chunks = list(reader.stream())
-        finalised = not any("footer" in str(w.message) for w in caught)
-    except LogError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - the reader's errors are not typed
-        raise LogError(f"{p}: not a readable Rerun .rrd file ({type(exc).__name__}: "
-                       f"{exc})") from exc
-    data = _Chunks(p, chunks)
-    if not data.has(POSITION):
-        found = ", ".join(sorted(data.by_entity)) or "none"
-        raise LogError(f"{p}: no {POSITION} series, not a flight log written by "
-                       f"groundstation.rrd (temporal entities: {found})")
-
-    t_ns, p_W = data.series(POSITION, "Scalars:scalars", 3)
-    tv, v = data.series(VELOCITY, "Scalars:scalars", 3)
-    v_W = _align(tv, v, t_ns)
-    ta, q = data.series(Q_WB, "Scalars:scalars", 4)
-    payload_state = mass = None
-    if data.has(PAYLOAD_STATE):
-        ts, s = data.series(PAYLOAD_STATE, "Scalars:scalars", 1)
-        s = _align(ts, s[:, 0], t_ns)
-        payload_state = np.where(np.isfinite(s), s, -1).astype(np.int64)
-    if data.has(MASS):
-        tm, m = data.series(MASS, "Scalars:scalars", 1)
-        mass = _align(tm, m[:, 0], t_ns)
-    t_s, p_ref = data.series(POSITION_REF, "Scalars:scalars", 3)
-    tvr, vr = data.series(VELOCITY_REF, "Scalars:scalars", 3)
-    tk, k = data.series(K_T, "Scalars:scalars", 1)
-    tn, solve_ms = data.series(NMPC_SOLVE_MS, "Scalars:scalars", 1)
-    tu, u = data.series(ROTOR_COMMAND, "Scalars:scalars", 4)
-    ev = data.texts(EVENTS)
-    return Flight(
-        path=str(p), source=data.static_text(META, "source") or "rrd",
-        t_truth=t_ns / 1e9, p_W=p_W, v_W=v_W, t_att=ta / 1e9, q_WB=q,
-        payload_state=payload_state, mass_kg=mass,
-        t_status=t_s / 1e9, p_ref_W=p_ref, v_ref_W=_align(tvr, vr, t_s),
-        k_t=_align(tk, k[:, 0], t_s),
-        t_nmpc=tn / 1e9, nmpc_solve_s=solve_ms[:, 0] / 1e3,
-        t_rotor=tu / 1e9, u_rotor_N=u,
-        events=[(t / 1e9, text) for t, text, _ in ev], event_levels=[lv for _, _, lv in ev],
-        finalised=finalised,
-    )
-
-
-# --- cost measurement ---------------------------------------------------------------------
-
-
-def synthetic_flight(seconds: float) -> tuple[list[TruthMsg], list[ControlStatusMsg]]:
-    """Truth and status at 500 Hz for ``seconds``: an orbit of 1 m radius at 1.5 m,
-    x_pred 21 x 13 on every 5th status as the flight stack publishes it, and a payload
-    attached (the impact) from half-way on."""
-    n = int(round(seconds / 0.002))
-    t = np.arange(n) * 0.002
-    p = np.stack([np.cos(t), np.sin(t), np.full(n, 1.5)], axis=1)
-    v = np.stack([-np.sin(t), np.cos(t), np.zeros(n)], axis=1)
-    q = np.stack([np.cos(t / 2), np.zeros(n), np.zeros(n), np.sin(t / 2)], axis=1)
-    truth = [TruthMsg(t[i], p[i] + 0.01, q[i], v[i], np.zeros(3), np.full(4, 4.7),
-                      np.full(4, 4.7), PAYLOAD_ATTACHED if t[i] > seconds / 2 else PAYLOAD_NONE,
-                      p[i] if t[i] > seconds / 2 else np.full(3, np.nan), 1.9, i)
-             for i in range(n)]
-    x_pred = np.zeros((21, 13))
-    status = [ControlStatusMsg(t[i], np.full(4, 4.7), p[i], v[i], 18.6, np.zeros(3), 18.6,
-                               np.zeros(3), 1.0, np.arange(8.0), np.zeros(3), np.zeros(3),
-                               np.zeros(4, bool), np.zeros(4), i % 5 == 0, 0.003, 0,
-                               x_pred if i % 5 == 0 else None, "dca", i)
-              for i in range(n)]
-    return truth, status
-
-
-def bench_logging(seconds: float = 20.0, path: str | Path | None = None,
-                  flush_every_s: float = 0.5) -> dict:
-    """CPU cost of :class:`RrdLogger` per second of flight (500 Hz truth + 500 Hz status).
-
-    The messages of :func:`synthetic_flight` are built first; then each
-    ``flush_every_s`` of sim time is added and flushed, as the background thread does in
-    real time. The cost is the process CPU time (all threads, rerun's own writer threads
-    included) of the adds, the flushes and the close, divided by the sim seconds.
-    """
-    import os
-    import tempfile
-
-    truth, status = synthetic_flight(seconds)
-    n = len(truth)
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(path) if path is not None else Path(tmp) / "bench.rrd"
-        per_flush = int(round(flush_every_s / 0.002))
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        lg = RrdLogger(out, background=False)
-        for a in range(0, n, per_flush):
-            for i in range(a, min(n, a + per_flush)):
-                lg.add_truth(truth[i])
-                lg.add_status(status[i])
-            lg.flush()
-        lg.close()
-        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-        size = os.path.getsize(out)
-    return {"sim_s": seconds, "cpu_s": cpu, "wall_s": wall,
-            "cpu_s_per_flight_s": cpu / seconds, "bytes_per_flight_s": size / seconds,
-            "flushes": lg.stats["flushes"], "flush_s_max": lg.stats["flush_s_max"]}
-
-
-if __name__ == "__main__":  # python -m groundstation.rrd [seconds]
-    import json
-    import sys
-
-    print(json.dumps(bench_logging(float(sys.argv[1]) if len(sys.argv) > 1 else 20.0), indent=1))

@@ -1,4 +1,4 @@
-"""MAVLink telemetry logs (``.tlog``): read them into a :class:`~groundstation.rrd.Flight`,
+"""MAVLink telemetry logs (``.tlog``): read them into a :class:`~groundstation.flight.Flight`,
 convert them for the Rerun viewer, and write them.
 
 A ``.tlog`` (QGroundControl, MAVProxy) is a sequence of records, each an 8-byte
@@ -40,7 +40,7 @@ from protocols.mavlink import mavlink_module
 # rerun (via .rrd, ~0.4 s to import) is loaded only where a Flight is read or converted,
 # so the ground station's MAVLink link (which writes .tlog files) starts fast.
 if TYPE_CHECKING:
-    from .rrd import Flight
+    from .flight import Flight
 
 mavlink = mavlink_module()  # sets MAVLINK20 / MAVLINK_DIALECT before mavutil is imported
 from pymavlink import mavutil  # noqa: E402 - after the dialect environment
@@ -115,13 +115,13 @@ def _sorted_unique(t: list[float], *cols: list) -> tuple:
 
 def read_tlog(path: str | Path, *, sysid: int | None = None,
               f_max_N: float = DEFAULT_F_MAX_N) -> Flight:
-    """A :class:`~groundstation.rrd.Flight` (``source="tlog"``) from a MAVLink ``.tlog``.
+    """A :class:`~groundstation.flight.Flight` (``source="tlog"``) from a MAVLink ``.tlog``.
 
     No payload state, mass, k_t or NMPC data (None / empty). Raises
-    :class:`~groundstation.rrd.LogError` naming the file when it is missing, empty,
+    :class:`~groundstation.flight.LogError` naming the file when it is missing, empty,
     holds no MAVLink frames, or no LOCAL_POSITION_NED of the vehicle.
     """
-    from .rrd import Flight, LogError
+    from .flight import Flight, LogError
 
     p = Path(path)
     if not p.exists():
@@ -260,7 +260,7 @@ def tlog_to_rrd(tlog_path: str | Path, rrd_path: str | Path, *, app_id: str = "d
                 f_max_N: float = DEFAULT_F_MAX_N) -> Flight:
     """Convert a ``.tlog`` into an ``.rrd`` for the viewer; returns the Flight read.
 
-    The entity paths are :mod:`groundstation.rrd`'s where the data exists: position,
+    The entity paths are :mod:`groundstation.rrd_layout`'s where the data exists: position,
     velocity, trajectories, vehicle pose (attitude held from the last
     ATTITUDE_QUATERNION at each position sample), attitude, position/velocity
     reference, their errors (paired as :func:`groundstation.report.tracking_errors`
@@ -269,17 +269,18 @@ def tlog_to_rrd(tlog_path: str | Path, rrd_path: str | Path, *, app_id: str = "d
     import rerun as rr
 
     from . import rrd
-    from .report import impact_time, tracking_errors
+    from .flight import impact_time, tracking_errors
+    from .rrd_layout import ROTOR_COMMAND, flight_blueprint
 
     flight = read_tlog(tlog_path, sysid=sysid, f_max_N=f_max_N)
     out = Path(rrd_path)
     rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
     # one blueprint, zoomed on the impact (the whole flight is known here; see rrd's
     # module docstring for why a file holds one)
-    rec.save(str(out), default_blueprint=rrd.flight_blueprint(impact_time(flight)))
+    rec.save(str(out), default_blueprint=flight_blueprint(impact_time(flight)))
     try:
         rec.send_recording_name(recording_name or Path(tlog_path).name)
-        w = rrd._Writer(rec, rrd._rotor_positions_B(None))
+        w = rrd.Writer(rec, rrd.rotor_positions_B(None))
         w.static(source="tlog")
         f = flight
         w.position(f.t_truth, f.p_W, f.v_W)
@@ -294,9 +295,9 @@ def tlog_to_rrd(tlog_path: str | Path, rrd_path: str | Path, *, app_id: str = "d
             w.reference(f.t_status, f.p_ref_W, f.v_ref_W)
             t, e_p, e_v = tracking_errors(f)
             if len(t):
-                w.errors(rrd._ns(t), e_p, e_v)
+                w.errors(rrd.ns(t), e_p, e_v)
         if len(f.t_rotor):
-            w.scalars(rrd.ROTOR_COMMAND, rrd._ns(f.t_rotor), f.u_rotor_N)
+            w.scalars(ROTOR_COMMAND, rrd.ns(f.t_rotor), f.u_rotor_N)
         if f.events:
             w.events(np.array([t for t, _ in f.events]), [x for _, x in f.events],
                      list(f.event_levels))

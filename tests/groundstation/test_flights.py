@@ -59,7 +59,7 @@ def independent_figures(rec, flight) -> dict:
 
 
 def check_report_matches(rrd, rec):
-    from groundstation.rrd import load_rrd
+    from groundstation.flight import load_rrd
 
     r = gs("report", rrd, "--json", timeout=60)
     assert r.returncode == 0, r.stderr

@@ -24,7 +24,7 @@ needs_vulkan = pytest.mark.skipif(
     reason="no Vulkan driver for rerun's headless renderer (Debian: apt install "
            "mesa-vulkan-drivers); .ci/run installs it")
 
-#: The colours of plots/position's x, y, z lines (groundstation.rrd._XYZ).
+#: The colours of plots/position's x, y, z lines (groundstation.rrd_layout.XYZ).
 XYZ = np.array([[230, 60, 60], [60, 180, 60], [60, 110, 230]])
 
 
@@ -39,8 +39,9 @@ def colour_pixels(png, colours, tol=30) -> list[int]:
 def assert_viewer_shows_flight(rrd, tmp_path, impact: bool = True) -> None:
     """The viewer loads ``rrd``'s recording with the flight layout, has its data, is
     paused at the impact; its position plot shows the x, y and z lines."""
+    from groundstation.flight import load_rrd
     from groundstation.report import impact_time
-    from groundstation.rrd import POSITION_VIEW, load_rrd
+    from groundstation.rrd_layout import POSITION_VIEW
 
     flight = load_rrd(rrd)
     s = show(rrd, headless=True, keep_open=True)
@@ -63,7 +64,7 @@ def assert_viewer_shows_flight(rrd, tmp_path, impact: bool = True) -> None:
 
 @pytest.fixture(scope="module")
 def flight_rrd(tmp_path_factory):
-    from groundstation.rrd import bench_logging
+    from bench.rrd_logging import bench_logging
 
     path = tmp_path_factory.mktemp("replay") / "flight.rrd"
     bench_logging(3.0, path)  # 3 s of synthetic truth + status at 500 Hz, with an impact
@@ -113,11 +114,12 @@ def test_a_view_without_data_has_none_of_the_colours(tmp_path):
 
 
 @needs_vulkan
-def test_a_log_whose_writer_was_killed_gets_the_layout_beside_it(tmp_path):
-    """No close, no blueprint in the file: replay opens the flight layout as an .rbl."""
+def test_a_log_whose_writer_was_killed_is_shown_with_the_flight_layout(tmp_path):
+    """No close, no blueprint in the file: replay merges the flight layout into a copy."""
     import rerun as rr
 
-    from groundstation.rrd import RrdLogger, synthetic_flight
+    from bench.rrd_logging import synthetic_flight
+    from groundstation.rrd import RrdLogger
 
     truth, status = synthetic_flight(2.0)
     live = tmp_path / "live.rrd"
@@ -187,21 +189,38 @@ def xdisplay(tmp_path):
     if shutil.which("Xvfb") is None:
         pytest.skip("no Xvfb (Debian: apt install xvfb); .ci/run installs it")
     r, w = os.pipe()
+    log = open(tmp_path / "xvfb.log", "w")  # noqa: SIM115 - closed below
     p = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1600x900x24",
-                          "-nolisten", "tcp", "-ac"], pass_fds=(w,), stdout=subprocess.DEVNULL,
-                         stderr=subprocess.DEVNULL)
+                          "-nolisten", "tcp", "-ac", "-noreset"], pass_fds=(w,),
+                         stdout=log, stderr=log)
     os.close(w)
     try:
         import select
 
         ready, _, _ = select.select([r], [], [], 20)
         assert ready, "Xvfb did not report its display in 20 s"
-        number = os.read(r, 64).decode().strip()
-        os.close(r)
+        # the read end stays open until the end: Xvfb writes its number again at a server
+        # regeneration, and dies ("Cannot write display number") if nobody can read it
+        number = os.read(r, 64).decode().split()[0]
+        import socket
+        import time
+
+        # accepting connections on its socket (-displayfd can report before that under load)
+        sock_path, end = f"/tmp/.X11-unix/X{number}", time.monotonic() + 20
+        while True:
+            try:
+                with socket.socket(socket.AF_UNIX) as s:
+                    s.connect(sock_path)
+                break
+            except OSError:
+                assert time.monotonic() < end, f"Xvfb :{number} does not accept connections"
+                time.sleep(0.1)
         yield f":{number}"
     finally:
         p.send_signal(signal.SIGTERM)
         p.wait(timeout=10)
+        os.close(r)
+        log.close()
 
 
 @needs_vulkan
@@ -220,7 +239,10 @@ def test_replay_opens_the_viewer_window_on_the_flight(flight_rrd, xdisplay, tmp_
         line = p.stdout.readline()  # bounded: replay's own waits are (60 s load)
         m = re.match(r"viewer (http://127\.0\.0\.1:\d+): .*paused at the impact, 1\.502 s",
                      line)
-        assert m, (xdisplay, line, p.stderr.read() if p.poll() is not None else "")
+        if not m:
+            p.wait(timeout=60)
+            pytest.fail(f"display {xdisplay}: {line!r}; stderr: {p.stderr.read()}; Xvfb: "
+                        f"{(tmp_path / 'xvfb.log').read_text()[-1500:]}")
         v = Viewer.attach(rerun_binary(), m.group(1))
         try:
             st = v.state()
@@ -276,8 +298,8 @@ def _tlog(tmp_path):
 
 
 def test_a_tlog_is_converted_for_the_viewer(tmp_path):
+    from groundstation.flight import load_rrd
     from groundstation.replay import as_rrd
-    from groundstation.rrd import load_rrd
 
     rrd = as_rrd(_tlog(tmp_path))
     assert rrd.suffix == ".rrd" and rrd.exists()

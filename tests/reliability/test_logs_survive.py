@@ -8,8 +8,8 @@ import time
 
 import pytest
 
+from groundstation.flight import load_rrd
 from groundstation.report import report_file
-from groundstation.rrd import load_rrd
 from tests.groundstation.conftest import gs_popen, vehicle  # noqa: F401 - the fixture
 from tests.groundstation.test_flights import tlog_counts
 

@@ -27,8 +27,9 @@ import pytest
 import rerun as rr
 
 from bench.sitl_pair import metrics
+from groundstation import flight, rrd, tlog
 from groundstation import report as rep
-from groundstation import rrd, tlog
+from groundstation import rrd_layout as layout
 from protocols import frames
 from protocols.messages import (
     PAYLOAD_ATTACHED,
@@ -141,17 +142,17 @@ def test_entities_and_blueprint(logged):
     path, *_ = logged
     reader = rr.chunk.RrdReader(path)
     entities = {c.entity_path.lstrip("/") for c in reader.stream()}
-    missing = set(rrd.ENTITIES) - entities
+    missing = set(layout.ENTITIES) - entities
     assert not missing, missing
-    # the layout, and the layout zoomed on the impact
-    assert len(reader.blueprints()) == 2
+    # one blueprint, written at close: the layout zoomed on the impact (issue 14)
+    assert len(reader.blueprints()) == 1
     rec = reader.recordings()[0]
     assert rec.application_id == "dca-sitl"
 
 
 def test_load_rrd_round_trip(logged):
     path, truth, status, _ = logged
-    f = rrd.load_rrd(path)
+    f = flight.load_rrd(path)
     assert f.source == "rrd" and f.finalised
     t = np.array([m.t for m in truth])
     np.testing.assert_allclose(f.t_truth, t, rtol=0, atol=1e-9)  # stored as integer ns
@@ -181,25 +182,25 @@ def test_load_rrd_round_trip(logged):
 def test_live_series(logged):
     """The full-rate plots and the live-matched error are what the messages say."""
     path, truth, _, _ = logged
-    t, att = scalars(path, rrd.ATTITUDE)
+    t, att = scalars(path, layout.ATTITUDE)
     assert len(t) == N
     np.testing.assert_allclose(att, np.tile([0.0, 0.0, 30.0], (N, 1)), atol=1e-9)
-    t, e = scalars(path, rrd.POSITION_ERROR)
+    t, e = scalars(path, layout.POSITION_ERROR)
     keep = [k for k in range(N) if k not in MISSING_STATUS]
     np.testing.assert_allclose(t, [truth[k].t for k in keep], atol=1e-9)
     np.testing.assert_allclose(e[:, 0], [e_x(k) for k in keep], atol=1e-12)
-    t, solve = scalars(path, rrd.NMPC_SOLVE_MS)
+    t, solve = scalars(path, layout.NMPC_SOLVE_MS)
     ran = [k for k in range(N) if k % 5 == 0 and k not in MISSING_STATUS] + [N + 5]
     assert len(t) == len(ran)
     np.testing.assert_allclose(solve[:, 0], [1e3 * status_msg(k).nmpc_solve_s for k in ran])
     t_pose = [c.num_rows for c in rr.chunk.RrdReader(path).stream()
-              if c.entity_path == "/" + rrd.VEHICLE]
+              if c.entity_path == "/" + layout.VEHICLE]
     assert 190 <= sum(t_pose) <= 210  # 4 s at ~50 Hz
 
 
 def test_report_matches_bench_metrics(logged):
     path, truth, status, _ = logged
-    d = rep.compute_report(rrd.load_rrd(path))
+    d = rep.compute_report(flight.load_rrd(path))
     m = metrics(truth, status)
     assert d["samples"] == m["samples"] == 1990
     assert d["mae_p_cm"] == pytest.approx(m["mae_p_cm"], rel=1e-12)
@@ -247,7 +248,7 @@ def test_report_without_impact(tmp_path):
             lg.add_truth(TruthMsg(m.t, m.p_W, m.q_WB, m.v_W, m.omega_B, m.f_rotor, m.u_rotor,
                                   PAYLOAD_NONE, np.full(3, np.nan), 1.9))
             lg.add_status(status_msg(k))
-    d = rep.compute_report(rrd.load_rrd(path))
+    d = rep.compute_report(flight.load_rrd(path))
     assert d["impact_time_s"] is None and d["recovery_time_s"] is None
     assert d["mae_p_pre_impact_cm"] is None
     assert d["mae_p_cm"] == pytest.approx(1.0, rel=1e-9)
@@ -319,14 +320,14 @@ def test_killed_writer_leaves_a_readable_file(tmp_path):
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    f = rrd.load_rrd(killed)
+    f = flight.load_rrd(killed)
     assert not f.finalised
     assert len(f.t_truth) == 400 and len(f.t_status) == 400
     np.testing.assert_array_equal(f.p_W[:, 0], 1e-3 * np.arange(400))
-    f = rrd.load_rrd(termed)
+    f = flight.load_rrd(termed)
     assert f.finalised and len(f.t_truth) == 300
     ents = {c.entity_path for c in rr.chunk.RrdReader(termed).stream()}
-    assert "/" + rrd.TRAJ_TRUE in ents
+    assert "/" + layout.TRAJ_TRUE in ents
 
 
 def test_close_is_idempotent_and_drops_late_messages(tmp_path):
@@ -338,7 +339,7 @@ def test_close_is_idempotent_and_drops_late_messages(tmp_path):
     lg.add_truth(truth_msg(1))
     lg.flush()
     assert lg.closed and lg.stats["dropped_after_close"] == 1
-    assert len(rrd.load_rrd(tmp_path / "x.rrd").t_truth) == 1
+    assert len(flight.load_rrd(tmp_path / "x.rrd").t_truth) == 1
 
 
 def test_close_while_locks_are_held(tmp_path):
@@ -360,7 +361,7 @@ def test_close_while_locks_are_held(tmp_path):
         lg.close()
     th.join(5)
     assert lg.closed
-    assert len(rrd.load_rrd(tmp_path / "l.rrd").t_truth) == 1
+    assert len(flight.load_rrd(tmp_path / "l.rrd").t_truth) == 1
 
 
 def test_sim_reset_is_an_event(tmp_path):
@@ -372,7 +373,7 @@ def test_sim_reset_is_an_event(tmp_path):
                 lg.add_status(status_msg(k))
             lg.flush()
     assert lg.stats["flush_errors"] == 0
-    f = rrd.load_rrd(path)
+    f = flight.load_rrd(path)
     assert len(f.t_truth) == 220
     assert sum("went back" in x for _, x in f.events) == 2  # truth and status
 
@@ -381,16 +382,16 @@ def test_sim_reset_is_an_event(tmp_path):
 
 
 def test_bad_files(tmp_path):
-    with pytest.raises(rrd.LogError, match="nope.rrd: no such file"):
-        rrd.load_rrd(tmp_path / "nope.rrd")
+    with pytest.raises(flight.LogError, match="nope.rrd: no such file"):
+        flight.load_rrd(tmp_path / "nope.rrd")
     empty = tmp_path / "empty.rrd"
     empty.write_bytes(b"")
-    with pytest.raises(rrd.LogError, match="empty.rrd: empty file"):
-        rrd.load_rrd(empty)
+    with pytest.raises(flight.LogError, match="empty.rrd: empty file"):
+        flight.load_rrd(empty)
     junk = tmp_path / "junk.rrd"
     junk.write_bytes(b"this is not a rerun file\n" * 100)
-    with pytest.raises(rrd.LogError, match="junk.rrd: not a readable Rerun"):
-        rrd.load_rrd(junk)
+    with pytest.raises(flight.LogError, match="junk.rrd: not a readable Rerun"):
+        flight.load_rrd(junk)
     other = tmp_path / "other.rrd"
     rec = rr.RecordingStream("someone-else")
     rec.save(str(other))
@@ -398,18 +399,18 @@ def test_bad_files(tmp_path):
                      columns=rr.Scalars.columns(scalars=[1.0, 2.0]))
     rec.flush()
     rec.disconnect()
-    with pytest.raises(rrd.LogError, match=r"other.rrd: no plots/position .*camera/x"):
-        rrd.load_rrd(other)
-    with pytest.raises(rrd.LogError, match=r"flight.csv: unknown log type '.csv'"):
+    with pytest.raises(flight.LogError, match=r"other.rrd: no plots/position .*camera/x"):
+        flight.load_rrd(other)
+    with pytest.raises(flight.LogError, match=r"flight.csv: unknown log type '.csv'"):
         (tmp_path / "flight.csv").write_text("t,x\n")
         rep.report_file(tmp_path / "flight.csv")
-    with pytest.raises(rrd.LogError, match="gone.tlog: no such file"):
+    with pytest.raises(flight.LogError, match="gone.tlog: no such file"):
         rep.report_file(tmp_path / "gone.tlog")
     (tmp_path / "empty.tlog").write_bytes(b"")
-    with pytest.raises(rrd.LogError, match="empty.tlog: empty file"):
+    with pytest.raises(flight.LogError, match="empty.tlog: empty file"):
         tlog.read_tlog(tmp_path / "empty.tlog")
     (tmp_path / "junk.tlog").write_bytes(bytes(range(256)) * 8)
-    with pytest.raises(rrd.LogError, match="junk.tlog: no"):
+    with pytest.raises(flight.LogError, match="junk.tlog: no"):
         tlog.read_tlog(tmp_path / "junk.tlog")
 
 
@@ -466,7 +467,7 @@ def test_tlog_read_report_and_convert(tmp_path):
     np.testing.assert_allclose(f.v_W[:, 1], 0.05, atol=1e-6)
     np.testing.assert_allclose(f.p_ref_W, np.tile(P_REF, (len(f.t_status), 1)), atol=1e-6)
     np.testing.assert_allclose(f.v_ref_W, 0.0, atol=1e-6)
-    np.testing.assert_allclose(rrd.rpy_deg(f.q_WB), np.tile([0, 0, 30.0], (len(f.t_att), 1)),
+    np.testing.assert_allclose(flight.rpy_deg(f.q_WB), np.tile([0, 0, 30.0], (len(f.t_att), 1)),
                                atol=1e-4)
     np.testing.assert_allclose(f.u_rotor_N, 0.3 * 16.0, atol=1e-5)
     assert f.t_truth[1] == pytest.approx(17 * DT, abs=1e-9)
@@ -485,14 +486,15 @@ def test_tlog_read_report_and_convert(tmp_path):
 
     out = tmp_path / "flight.rrd"
     tlog.tlog_to_rrd(path, out)
-    g = rrd.load_rrd(out)
+    g = flight.load_rrd(out)
     np.testing.assert_allclose(g.p_W, f.p_W, atol=1e-12)
     np.testing.assert_allclose(g.p_ref_W, f.p_ref_W, atol=1e-12)
     np.testing.assert_allclose(g.q_WB, f.q_WB, atol=1e-12)
     assert [x for _, x in g.events] == ["Takeoff", LONG_TEXT]
     ents = {c.entity_path.lstrip("/") for c in rr.chunk.RrdReader(out).stream()}
-    for e in (rrd.VEHICLE, rrd.TRAJ_TRUE, rrd.TRAJ_REF, rrd.POSITION, rrd.POSITION_REF,
-              rrd.POSITION_ERROR, rrd.ATTITUDE, rrd.ROTOR_COMMAND, rrd.EVENTS):
+    for e in (layout.VEHICLE, layout.TRAJ_TRUE, layout.TRAJ_REF, layout.POSITION,
+              layout.POSITION_REF, layout.POSITION_ERROR, layout.ATTITUDE, layout.ROTOR_COMMAND,
+              layout.EVENTS):
         assert e in ents, e
     assert g.source == "tlog"  # so its report pairs as a .tlog's does
     d2 = rep.report_file(out)
