@@ -114,6 +114,7 @@ class Allocator:
         self._K_unc_list = self._K_unc.tolist()
         self._K_b_list = self._K_b.tolist()
         self._G_list = self.G.tolist()
+        self._G_rows = tuple(tuple(r) for r in self._G_list)
         self._G_pinv = np.linalg.pinv(self.G)
         self._w_hover = np.array([vehicle.mass_kg * vehicle.g_m_s2, 0.0, 0.0, 0.0])
         self._lo = np.full(4, self.f_min)
@@ -180,10 +181,17 @@ class Allocator:
         if type(u) is not list:
             al = self._output(u, np.asarray(w, dtype=float), status)
             return al.u, al.wrench_unallocated, al.saturated
-        ach = self._achieved(u)
+        # written out (a third of the time of the loops): w - G u, the bound test
+        u0, u1, u2, u3 = u
+        w0, w1, w2, w3 = w
+        g0, g1, g2, g3 = self._G_rows
         lo, hi = self.f_min + SAT_TOL_N, self.f_max - SAT_TOL_N
-        return (u, [a - b for a, b in zip(w, ach, strict=True)],
-                [x <= lo or x >= hi for x in u])
+        return (u, [w0 - (g0[0] * u0 + g0[1] * u1 + g0[2] * u2 + g0[3] * u3),
+                    w1 - (g1[0] * u0 + g1[1] * u1 + g1[2] * u2 + g1[3] * u3),
+                    w2 - (g2[0] * u0 + g2[1] * u1 + g2[2] * u2 + g2[3] * u3),
+                    w3 - (g3[0] * u0 + g3[1] * u1 + g3[2] * u2 + g3[3] * u3)],
+                [u0 <= lo or u0 >= hi, u1 <= lo or u1 >= hi, u2 <= lo or u2 >= hi,
+                 u3 <= lo or u3 >= hi])
 
     def _achieved(self, u: list[float]) -> list[float]:
         """G u on float lists (a 4x4 product)."""

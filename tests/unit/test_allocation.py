@@ -153,3 +153,29 @@ def test_solver_failure_falls_back_to_clipped_least_squares(params):
     out = a.allocate(20.0, np.zeros(3))
     assert out.status == al.STATUS_SOLVER_FAILED
     assert np.all(np.isfinite(out.u))
+
+
+def test_summary_is_the_outputs_allocation_fields(params, alloc):
+    """summary(solved), the status record's allocation fields as float lists, equals the
+    AllocationOutput of the same solve bit for bit (float path, rotors at a bound, OSQP
+    and bad input), as the cascade's status view and its record rely on."""
+    v = params.vehicle
+    rng = np.random.default_rng(3)
+    wrenches = list(_feasible_wrenches(params, 200, seed=3))
+    wrenches += [np.array([v.mass_kg * v.g_m_s2, *rng.normal(0.0, 3.0, 3)]) for _ in range(200)]
+    wrenches += [np.array([0.0, 0.0, 0.0, 0.0]), np.array([4.0 * v.f_max_N, 0.0, 0.0, 0.0]),
+                 np.array([np.nan, 0.0, 0.0, 0.0])]
+    paths = set()
+    for w in wrenches:
+        solved = alloc.solve(w[0], w[1:])
+        out = alloc.output(solved)
+        u, unallocated, saturated = alloc.summary(solved)
+        paths.add(type(u) is list)
+        np.testing.assert_array_equal(np.asarray(u, dtype=float), out.u)
+        np.testing.assert_array_equal(np.asarray(unallocated, dtype=float),
+                                      out.wrench_unallocated)
+        np.testing.assert_array_equal(np.asarray(saturated, dtype=bool), out.saturated)
+        if type(u) is list:
+            assert all(type(x) is float for x in unallocated)
+            assert all(type(x) is bool for x in saturated)
+    assert paths == {True, False}
