@@ -23,6 +23,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from protocols.cli import Parser, fail, nonnegative_float, point2, positive_float
+from protocols.ports import ports
 from protocols.signing import SigningKeyError, key_from_args
 from protocols.signing import add_cli_options as add_signing_options
 
@@ -199,7 +200,7 @@ def _wait_done(args, link) -> int:
 
 
 def cmd_log(args) -> int:
-    url = args.connect or f"udpin:127.0.0.1:{14550 + args.instance}"
+    url = args.connect or f"udpin:127.0.0.1:{ports(args.instance).gcs_remote}"
     rec = Recording(args, args.out, url=url, rrd=not args.no_rrd)
     print(f"logging to {rec.tlog_path}" + ("" if rec.rrd is None else f" and {rec.rrd_path}"),
           flush=True)

@@ -34,6 +34,7 @@ import time
 from pathlib import Path
 
 from protocols import zenoh_link as zl
+from protocols.ports import ports
 
 ROOT = Path(__file__).resolve().parent.parent
 START_TIMEOUT_S = 240.0  # the flight stack compiles its NMPC on a first run
@@ -89,9 +90,9 @@ class Children:
                           str(self.gcs_local), "--api-local-port",
                           str(_free_port(socket.SOCK_DGRAM))]
         else:
-            self.hil = 4560 + instance
+            self.hil = ports(instance).hil
             self.sitl_ep, self.fs_ep = zl.sim_endpoint(instance), zl.flightstack_endpoint(instance)
-            self.gcs_local = 18570 + instance
+            self.gcs_local = ports(instance).gcs_local
             self.ports = []
         self.controller = controller
         self.speed = speed

@@ -47,6 +47,7 @@ import numpy as np
 
 from protocols import frames, px4, signing
 from protocols.mavlink import mavlink_module
+from protocols.ports import ports
 
 from .tlog import TlogWriter
 
@@ -84,7 +85,7 @@ class MissionError(RuntimeError):
 
 
 def default_url(instance: int) -> str:
-    return f"udpout:127.0.0.1:{18570 + instance}"
+    return f"udpout:127.0.0.1:{ports(instance).gcs_local}"
 
 
 @dataclass
