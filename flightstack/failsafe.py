@@ -1,0 +1,194 @@
+"""Failsafe policy: which condition leads to which action, after what delay, until what.
+
+Pure (no clock, no I/O, no commander): the policy is a table of :class:`Rule`, made from
+the parameters by :func:`policy`, and :class:`FailsafeState` steps it with the time and
+the conditions that hold. The commander, the node and the cascade ask it and carry out
+the :class:`Decision`; tests check the table itself (``tests/unit/test_failsafe.py``),
+as PX4 does with ``commander/failsafe/framework.h`` and ``failsafe_test.cpp``.
+
+Conditions and their rules (PX4 parameter names; the PX4 behaviour each follows):
+
+=================  =======================================  ============================
+condition          rule                                     PX4
+=================  =======================================  ============================
+GCS_LOST           flying and not already returning or      COM_DL_LOSS_T, COM_FAIL_ACT_T,
+                   landing: HOLD at once, then NAV_DLL_ACT  NAV_DLL_ACT (0 off, 1 hold,
+                   (RTL or LAND) after COM_FAIL_ACT_T; a    2 return, 3 land)
+                   heartbeat before the action clears it
+                   (the hold stays); on the ground, or
+                   NAV_DLL_ACT 0: WARN only
+OFFBOARD_LOST      in OFFBOARD and armed: HOLD (position)   COM_OF_LOSS_T,
+                   at once; cleared only by a new mode      COM_OBL_RC_ACT 0
+SIM_LOST           STOP: stop commanding, disarm, wait      (SITL: the simulator is the
+                   for the simulator                        vehicle's hardware)
+NMPC_FAILED        FALLBACK after CASC_FB_AFTER bad steps;  (the paper's cascade; no PX4
+                   cleared after CASC_FB_RECOVER good       counterpart)
+                   steps
+=================  =======================================  ============================
+
+Ready for the fence and lost-pose failsafes: a new :class:`Condition`, its :class:`Rule`
+in :func:`policy`, and a row in the test table.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+
+class Condition(enum.Enum):
+    GCS_LOST = "gcs_lost"
+    OFFBOARD_LOST = "offboard_lost"
+    SIM_LOST = "sim_lost"
+    NMPC_FAILED = "nmpc_failed"
+
+
+class Action(enum.IntEnum):
+    """Ordered by severity: when two conditions hold, the more severe action wins."""
+
+    NONE = 0
+    WARN = 1      # say so, change nothing
+    FALLBACK = 2  # the controller's hover fallback flies (the vehicle keeps its mode)
+    HOLD = 3      # position hold (AUTO.LOITER, or POSCTL after offboard loss)
+    RTL = 4
+    LAND = 5
+    STOP = 6      # stop commanding and disarm (the simulator is gone)
+
+
+#: NAV_DLL_ACT's values -> the action after the hold (0: none, 1: the hold is all).
+NAV_DLL_ACTIONS = {0: Action.NONE, 1: Action.HOLD, 2: Action.RTL, 3: Action.LAND}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """``condition`` held: ``first`` at once, then ``then`` after ``delay_s`` (unless
+    cleared before). ``when_flying_only``: on the ground it is a WARN. ``skip_if_busy``:
+    a vehicle already returning or landing carries on (WARN). ``clear_on_recovery``:
+    the condition going away before ``then`` cancels ``then`` (``first`` stays: the
+    commander does not leave a hold by itself). Counts instead of seconds when
+    ``in_steps`` (the NMPC's fallback counts solver steps)."""
+
+    condition: Condition
+    first: Action
+    then: Action = Action.NONE
+    delay_s: float = 0.0
+    when_flying_only: bool = False
+    skip_if_busy: bool = False
+    clear_on_recovery: bool = True
+    enter_after: int = 1     # consecutive reports before it counts as holding
+    leave_after: int = 1     # consecutive good reports before it counts as cleared
+    in_steps: bool = False
+
+
+def policy(*, nav_dll_act: int, com_fail_act_t: float, fallback_after: int = 1,
+           fallback_recover: int = 1) -> dict[Condition, Rule]:
+    """The rules, from the parameters (commander: NAV_DLL_ACT, COM_FAIL_ACT_T; cascade:
+    the fallback's step counts)."""
+    if int(nav_dll_act) not in NAV_DLL_ACTIONS:
+        raise ValueError(f"NAV_DLL_ACT must be one of {sorted(NAV_DLL_ACTIONS)}, "
+                         f"got {nav_dll_act!r}")
+    dll = NAV_DLL_ACTIONS[int(nav_dll_act)]
+    gcs = (Rule(Condition.GCS_LOST, Action.WARN) if dll is Action.NONE else
+           Rule(Condition.GCS_LOST, Action.HOLD,
+                then=dll if dll in (Action.RTL, Action.LAND) else Action.NONE,
+                delay_s=float(com_fail_act_t), when_flying_only=True, skip_if_busy=True))
+    return {
+        Condition.GCS_LOST: gcs,
+        Condition.OFFBOARD_LOST: Rule(Condition.OFFBOARD_LOST, Action.HOLD,
+                                      clear_on_recovery=False),
+        Condition.SIM_LOST: Rule(Condition.SIM_LOST, Action.STOP),
+        Condition.NMPC_FAILED: Rule(Condition.NMPC_FAILED, Action.FALLBACK,
+                                    enter_after=int(fallback_after),
+                                    leave_after=int(fallback_recover), in_steps=True),
+    }
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """What the policy needs to know of the vehicle."""
+
+    armed: bool
+    flying: bool
+    busy: bool = False  # returning or landing already
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to do now for one condition: ``action`` (NONE: nothing new), ``due_t`` when a
+    later action is pending (its time), ``active``: the condition counts as holding."""
+
+    condition: Condition
+    action: Action
+    active: bool
+    pending: Action = Action.NONE
+    due_t: float | None = None
+
+
+@dataclass
+class _Track:
+    active: bool = False
+    bad: int = 0
+    good: int = 0
+    due_t: float | None = None
+
+
+@dataclass
+class FailsafeState:
+    """Steps the rules. :meth:`step` takes one report per condition and returns the
+    decisions that changed something (an action to take now)."""
+
+    rules: dict[Condition, Rule]
+    _tracks: dict[Condition, _Track] = field(default_factory=dict)
+
+    def active(self, condition: Condition) -> bool:
+        tr = self._tracks.get(condition)
+        return bool(tr and tr.active)
+
+    def pending(self, condition: Condition) -> float | None:
+        tr = self._tracks.get(condition)
+        return None if tr is None else tr.due_t
+
+    def cancel(self, condition: Condition) -> None:
+        """Forget a pending action (a new mode chosen by the operator cancels it)."""
+        tr = self._tracks.get(condition)
+        if tr is not None:
+            tr.due_t = None
+
+    def reset(self, condition: Condition | None = None) -> None:
+        if condition is None:
+            self._tracks.clear()
+        else:
+            self._tracks.pop(condition, None)
+
+    def step(self, t: float, condition: Condition, holds: bool, vehicle: Vehicle) -> Decision:
+        """One report of ``condition`` at time ``t`` (s; or a step count for in_steps)."""
+        rule = self.rules[condition]
+        tr = self._tracks.setdefault(condition, _Track())
+        if holds:
+            tr.bad, tr.good = tr.bad + 1, 0
+        else:
+            tr.good, tr.bad = tr.good + 1, 0
+        if not tr.active and holds and tr.bad >= rule.enter_after:
+            tr.active = True
+            act = rule.first
+            if rule.when_flying_only and not (vehicle.armed and vehicle.flying):
+                act = Action.WARN
+            elif rule.skip_if_busy and vehicle.busy:
+                act = Action.WARN
+            elif rule.then is not Action.NONE:
+                tr.due_t = float(t) + rule.delay_s
+            return Decision(condition, act, True, rule.then if tr.due_t is not None
+                            else Action.NONE, tr.due_t)
+        if tr.active and not holds and tr.good >= rule.leave_after and rule.clear_on_recovery:
+            tr.active = False
+            tr.due_t = None
+            # leaving the fallback is an action of its own; a hold is not left by itself
+            return Decision(condition, Action.NONE, False)
+        if tr.active and not holds and not rule.clear_on_recovery:
+            tr.active = False  # reported again if it comes back; the hold stays
+            return Decision(condition, Action.NONE, False, Action.NONE, tr.due_t)
+        if tr.due_t is not None and t >= tr.due_t:
+            tr.due_t = None
+            return Decision(condition, self.rules[condition].then, tr.active)
+        return Decision(condition, Action.NONE, tr.active, self.rules[condition].then
+                        if tr.due_t is not None else Action.NONE, tr.due_t)

@@ -1,0 +1,97 @@
+"""The failsafe policy as a pure table (flightstack/failsafe.py), no processes.
+
+Each case: the parameters, then a sequence of reports (t, condition holds, vehicle) and
+the action each report must produce (what the commander, node or cascade then does).
+"""
+
+import pytest
+
+from flightstack.failsafe import (
+    Action,
+    Condition,
+    FailsafeState,
+    Vehicle,
+    policy,
+)
+
+AIR = Vehicle(armed=True, flying=True)
+GROUND = Vehicle(armed=False, flying=False)
+RETURNING = Vehicle(armed=True, flying=True, busy=True)
+N, W, H, R, L, S, F = (Action.NONE, Action.WARN, Action.HOLD, Action.RTL, Action.LAND,
+                       Action.STOP, Action.FALLBACK)
+
+GCS = Condition.GCS_LOST
+CASES = {
+    # NAV_DLL_ACT 2 (return) after COM_FAIL_ACT_T 5 s: hold at once, return at +5 s
+    "gcs lost in the air, return after the delay": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0), GCS,
+        [(0.0, True, AIR, H), (2.0, True, AIR, N), (4.99, True, AIR, N), (5.0, True, AIR, R),
+         (6.0, True, AIR, N)]),
+    "gcs lost, land after the delay": (
+        dict(nav_dll_act=3, com_fail_act_t=1.0), GCS,
+        [(10.0, True, AIR, H), (11.0, True, AIR, L)]),
+    "gcs regained before the action: it is cancelled, the hold stays": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0), GCS,
+        [(0.0, True, AIR, H), (3.0, False, AIR, N), (6.0, False, AIR, N), (9.0, False, AIR, N)]),
+    "gcs lost again later: a new hold and a new delay": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0), GCS,
+        [(0.0, True, AIR, H), (3.0, False, AIR, N), (20.0, True, AIR, H), (24.0, True, AIR, N),
+         (25.0, True, AIR, R)]),
+    "gcs lost on the ground: a warning only": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0), GCS,
+        [(0.0, True, GROUND, W), (10.0, True, GROUND, N)]),
+    "gcs lost while returning: carry on": (
+        dict(nav_dll_act=3, com_fail_act_t=1.0), GCS,
+        [(0.0, True, RETURNING, W), (5.0, True, RETURNING, N)]),
+    "NAV_DLL_ACT 0: a warning only": (
+        dict(nav_dll_act=0, com_fail_act_t=5.0), GCS,
+        [(0.0, True, AIR, W), (10.0, True, AIR, N)]),
+    "NAV_DLL_ACT 1: hold and nothing after": (
+        dict(nav_dll_act=1, com_fail_act_t=5.0), GCS,
+        [(0.0, True, AIR, H), (10.0, True, AIR, N)]),
+    "offboard lost: hold, not left when setpoints come back": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0), Condition.OFFBOARD_LOST,
+        [(0.0, True, AIR, H), (1.0, False, AIR, N), (2.0, True, AIR, H)]),
+    "simulator lost: stop commanding": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0), Condition.SIM_LOST,
+        [(0.0, True, AIR, S), (1.0, True, AIR, N)]),
+    "nmpc: fallback after 3 bad steps, back after 2 good": (
+        dict(nav_dll_act=2, com_fail_act_t=5.0, fallback_after=3, fallback_recover=2),
+        Condition.NMPC_FAILED,
+        [(1, True, AIR, N), (2, True, AIR, N), (3, True, AIR, F), (4, False, AIR, N),
+         (5, True, AIR, N), (6, False, AIR, N), (7, False, AIR, N), (8, True, AIR, N)]),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_the_policy_table(name):
+    params, cond, steps = CASES[name]
+    fs = FailsafeState(policy(**params))
+    got = [fs.step(t, cond, holds, v).action for t, holds, v, _ in steps]
+    assert got == [want for *_, want in steps], name
+
+
+def test_the_fallback_counts_as_active_between_entering_and_leaving():
+    fs = FailsafeState(policy(nav_dll_act=2, com_fail_act_t=5.0, fallback_after=2,
+                              fallback_recover=2))
+    active = [fs.step(k, Condition.NMPC_FAILED, h, AIR).active
+              for k, h in enumerate([True, True, False, True, False, False, False])]
+    assert active == [False, True, True, True, True, False, False]
+
+
+def test_a_pending_action_is_reported_and_can_be_cancelled():
+    fs = FailsafeState(policy(nav_dll_act=3, com_fail_act_t=2.0))
+    d = fs.step(1.0, GCS, True, AIR)
+    assert (d.action, d.pending, d.due_t) == (H, L, 3.0)
+    fs.cancel(GCS)  # the operator chose a mode: the landing is off
+    assert fs.step(5.0, GCS, True, AIR).action is N
+    assert fs.active(GCS)
+
+
+def test_bad_parameters_are_refused():
+    with pytest.raises(ValueError, match="NAV_DLL_ACT"):
+        policy(nav_dll_act=7, com_fail_act_t=1.0)
+
+
+def test_actions_are_ordered_by_severity():
+    assert N < W < F < H < R < L < S
