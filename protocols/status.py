@@ -47,8 +47,6 @@ import numpy as np
 
 F64, BOOL, I32 = "f64", "bool", "i32"
 _TYPES = {F64: "float", BOOL: "bool", I32: "int"}
-I32_MIN, I32_MAX = -(2**31), 2**31 - 1
-MAX_ROWS = 1000  # of a row-array field on the wire
 MAX_FLAGS = 8  # entries of a bool vector (one byte on the wire)
 #: Names a field cannot have: the view's own attributes, the message's extra fields.
 RESERVED = frozenset({"record", "names", "controller", "seq", "version"})
@@ -181,12 +179,6 @@ class RecordSpec:
         self.names = tuple(f.name for f in fields)
         self.record = self._make_record(doc or f"The {name} record.", module)
         self.view = self._make_view(module)
-
-    def field(self, name: str) -> Field:
-        for f in self.fields:
-            if f.name == name:
-                return f
-        raise KeyError(name)
 
     def _make_record(self, doc: str, module: str) -> type:
         cls = make_dataclass(
