@@ -61,6 +61,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightstack.commander_api import (  # noqa: F401 - the commander's API types
+    MISSION_COMMANDS,
+    MISSION_POINT_COMMANDS,
+    CommanderState,
+    CommandResult,
+    MissionCheck,
+    MissionItem,
+    MissionProgress,
+    StatusText,
+)
 from flightstack.params import CommanderParams, VehicleParams
 from flightstack.trajectory import (
     Hover,
@@ -74,8 +84,10 @@ from flightstack.trajectory import (
 )
 from protocols import px4
 from protocols.mavlink_enums import (
+    INVALID_PARAM_N,
     MavCmd,
     MavLandedState,
+    MavMissionResult,
     MavModeFlag,
     MavResult,
     MavSeverity,
@@ -116,11 +128,8 @@ OFFBOARD_T_MIN_S = 0.5  # shortest transition to a new offboard setpoint
 TEXTS_MAX = 64
 MISSION_ACC_RAD_M = 0.3  # a mission item is reached within this of its end point
 
-#: the mission items run here: those with a point (p_W), and the others
-MISSION_POINT_COMMANDS = frozenset((MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TURNS,
-                                    MavCmd.NAV_LOITER_TIME, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF))
-MISSION_COMMANDS = MISSION_POINT_COMMANDS | {MavCmd.NAV_RETURN_TO_LAUNCH,
-                                             MavCmd.DO_CHANGE_SPEED, MavCmd.NAV_DELAY}
+MISSION_ALT_MAX_M = 1000.0  # a mission item at most this far above home ...
+MISSION_DIST_MAX_M = 10000.0  # ... and this far from it, horizontally
 
 #: the modes flown here (a subset of PX4's)
 MODE_NAMES = {k: px4.MODE_NAMES[k] for k in (
@@ -149,80 +158,12 @@ def yaw_of(q_WB) -> float:
 
 
 @dataclass(frozen=True)
-class CommandResult:
-    result: int  # MAV_RESULT
-    text: str = ""
-
-    @property
-    def accepted(self) -> bool:
-        return self.result == MavResult.ACCEPTED
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One validated mission item (flightstack.gcs makes them from MISSION_ITEM_INT).
-
-    command: MAV_CMD (:data:`MISSION_COMMANDS`); params: param1..4 as sent;
-    p_W: the item's point in the local ENU frame (m; NaN entries: the current
-    coordinate), None for items without one (DO_CHANGE_SPEED, RTL).
-    """
-
-    seq: int
-    command: int
-    params: tuple = (0.0, 0.0, 0.0, 0.0)
-    p_W: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class MissionProgress:
-    """Mission state for MISSION_CURRENT / MISSION_ITEM_REACHED."""
-
-    current: int  # seq of the current (or next) item
-    count: int
-    reached: tuple  # seqs reached in this run, in order
-    run: int  # incremented at every (re)start
-    active: bool  # AUTO.MISSION is executing
-    finished: bool  # the last item was reached
-
-
-@dataclass(frozen=True)
-class StatusText:
-    severity: int  # MAV_SEVERITY
-    text: str
-
-
-@dataclass(frozen=True)
 class CommanderOutput:
     armed: bool
     trajectory: object  # flightstack.trajectory.Trajectory
     trajectory_changed: bool  # a new trajectory since the last update: controller.set_trajectory
     custom_mode: int
     landed_state: int  # MAV_LANDED_STATE
-
-
-@dataclass(frozen=True)
-class CommanderState:
-    """A consistent snapshot for telemetry and the heartbeat."""
-
-    t: float | None  # time of the last update, s (None before the first)
-    armed: bool
-    main: int
-    sub: int
-    mode_name: str
-    custom_mode: int
-    base_mode: int
-    system_status: int  # MAV_STATE
-    landed_state: int  # MAV_LANDED_STATE
-    home_W: np.ndarray
-    takeoff_alt: float  # m above home (MIS_TAKEOFF_ALT)
-    cruise_speed: float  # m/s (MPC_XY_CRUISE or DO_CHANGE_SPEED)
-    failsafe: bool  # offboard loss hold active
-    offboard_stream: bool  # a setpoint younger than COM_OF_LOSS_T
-    gcs_lost: bool  # no GCS heartbeat for COM_DL_LOSS_T
-    mission_count: int
-    orbit: tuple | None  # (center_W, signed radius (> 0 clockwise), speed) while orbiting
-    trajectory: object  # the reference being flown (evaluate at t for POSITION_TARGET_*)
-    armable: bool  # the pre-arm checks pass (or armed): SYS_STATUS PREARM_CHECK health
 
 
 def _finite(x) -> bool:
@@ -291,18 +232,26 @@ class Commander:
             self._home = np.asarray(home_W, dtype=float).reshape(3).copy()
         return CommandResult(MavResult.ACCEPTED)
 
+    def check_mission_item(self, item: MissionItem) -> MissionCheck:
+        """Would ``item`` be flown? (MAV_MISSION_RESULT, reason); changes nothing and
+        queues no text (the link answers with a MISSION_ACK of this result). The rules
+        are :func:`check_mission_item`'s, with the current parameters and home."""
+        with self._lock:
+            params, home = self._params, self._home.copy()
+        return check_mission_item(item, params, home)
+
     def set_mission(self, items) -> CommandResult:
-        """Store the mission items (a list of :class:`MissionItem`); an empty list clears
-        the mission. A mission being flown is left for AUTO.LOITER (hold)."""
+        """Store the mission items (a list of :class:`MissionItem`, each as
+        :meth:`check_mission_item` accepts it); an empty list clears the mission. A
+        mission being flown is left for AUTO.LOITER (hold)."""
         items = list(items)
         for k, it in enumerate(items):
-            if not isinstance(it, MissionItem) or it.command not in MISSION_COMMANDS:
+            if not isinstance(it, MissionItem):
                 return CommandResult(MavResult.DENIED, f"Mission refused: item {k} ({it!r:.40}) "
                                                        "is not a supported mission item")
-            if _has_inf(it.params) or (it.p_W is not None and _has_inf(it.p_W)):
-                # NaN in p_W is "the current coordinate" (_mis_point); inf is no coordinate
-                return CommandResult(MavResult.DENIED, f"Mission refused: item {k} has an infinite "
-                                             "value")
+            chk = self.check_mission_item(it)
+            if not chk.accepted:
+                return CommandResult(MavResult.DENIED, f"Mission refused: item {k}: {chk.text}")
         with self._lock:
             if (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
                 self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
@@ -898,7 +847,8 @@ class Commander:
         with self._lock:
             s = float(speed)
             if math.isnan(s):
-                return self._deny(MavResult.DENIED, "Change speed denied: NaN")
+                return self._deny(MavResult.DENIED,
+                                  "Change speed denied: the speed (param2) is NaN")
             if s == -1.0:
                 return self._ok("speed unchanged")
             if s == -2.0:
@@ -919,7 +869,7 @@ class Commander:
                 self._pending = self._reposition_plan(goal[0], s)
             return self._ok()
 
-    def offboard_setpoint(self, t: float, p_W, v_W=None, yaw: float = 0.0) -> None:
+    def offboard_setpoint(self, t: float, p_W, v_W=None, yaw: float | None = 0.0) -> None:
         """An offboard setpoint at time t (the commander's time base): position p_W and/or
         velocity v_W (None or NaN: not given; at least one), yaw (NaN: keep); a ±inf anywhere:
         dropped (inf is not "not given")."""
@@ -1124,6 +1074,79 @@ class Commander:
             out = list(self._texts)
             self._texts.clear()
             return out
+
+
+def check_mission_item(it: MissionItem, pr: CommanderParams, home_W) -> MissionCheck:
+    """The rules a mission item is flown by, in this order (the first broken one is the
+    answer, MAV_MISSION_RESULT and reason):
+
+    * the command is one of :data:`MISSION_COMMANDS`, else UNSUPPORTED;
+    * no param1..4 is ±inf (NaN may mean "unset" or "default"; inf never does),
+      else INVALID_PARAMn; no coordinate of ``p_W`` is ±inf, else INVALID_PARAM7
+      (altitude) or INVALID;
+    * DO_CHANGE_SPEED: param1 (speed type) 0 or 1, else INVALID_PARAM1; param2 in
+      (0, MPC_XY_VEL_MAX] or -1 (no change) / -2 (default), else INVALID_PARAM2;
+    * NAV_RETURN_TO_LAUNCH: nothing else;
+    * NAV_DELAY: param1 (s) >= 0 (-1, a time of day, is not supported), else PARAM1;
+    * NAV_WAYPOINT and NAV_LOITER_TIME: param1 (hold, s) >= 0, else INVALID_PARAM1;
+      NAV_WAYPOINT param2 (acceptance radius, m) NaN or >= 0, else INVALID_PARAM2;
+    * NAV_LOITER_TURNS: param1 (turns) > 0, else INVALID_PARAM1; |param3| (radius, m,
+      > 0 clockwise) in [1, MC_ORBIT_RAD_MAX], else INVALID_PARAM3;
+    * a point (``p_W`` east / north set) at most :data:`MISSION_DIST_MAX_M` from home
+      horizontally, else INVALID;
+    * but for NAV_LAND (which lands where it is over the point), the altitude
+      (``p_W`` up; NaN: the current one) not below home (a NAV_TAKEOFF above it) and at
+      most :data:`MISSION_ALT_MAX_M` above it, else INVALID_PARAM7.
+    """
+    R = MavMissionResult
+    cmd, (p1, p2, p3, _p4) = it.command, tuple(float(x) for x in it.params)
+    if cmd not in MISSION_COMMANDS:
+        return MissionCheck(R.UNSUPPORTED, f"command {cmd} is not supported")
+    for k, v in enumerate((p1, p2, p3, _p4)):
+        if math.isinf(v):
+            return MissionCheck(INVALID_PARAM_N[k], f"param{k + 1} is {v:g}")
+    p = None if it.p_W is None else np.asarray(it.p_W, dtype=float).reshape(3)
+    if p is not None and _has_inf(p):
+        if math.isinf(p[2]):
+            return MissionCheck(R.INVALID_PARAM7, f"altitude {p[2]:g}")
+        return MissionCheck(R.INVALID, f"position {_fmt(p)} is infinite")
+    if cmd == MavCmd.DO_CHANGE_SPEED:
+        if not math.isfinite(p1) or int(p1) != p1 or int(p1) not in (0, 1):
+            return MissionCheck(R.INVALID_PARAM1, f"speed type {p1:g} (0 or 1 only)")
+        if not (p2 in (-1.0, -2.0) or 0.0 < p2 <= pr.mpc_xy_vel_max):
+            return MissionCheck(R.INVALID_PARAM2, f"speed {p2:g} m/s outside (0, "
+                                                  f"MPC_XY_VEL_MAX {pr.mpc_xy_vel_max:g}]")
+        return MissionCheck(R.ACCEPTED)
+    if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
+        return MissionCheck(R.ACCEPTED)
+    if cmd == MavCmd.NAV_DELAY:
+        if not (math.isfinite(p1) and p1 >= 0.0):
+            return MissionCheck(R.INVALID_PARAM1, f"delay {p1:g} s")
+        return MissionCheck(R.ACCEPTED)
+    if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME):
+        if not (math.isfinite(p1) and p1 >= 0.0):
+            return MissionCheck(R.INVALID_PARAM1, f"hold time {p1:g} s")
+        if cmd == MavCmd.NAV_WAYPOINT and not (math.isnan(p2) or p2 >= 0.0):
+            return MissionCheck(R.INVALID_PARAM2, f"acceptance radius {p2:g} m")
+    if cmd == MavCmd.NAV_LOITER_TURNS:
+        if not (math.isfinite(p1) and p1 > 0.0):
+            return MissionCheck(R.INVALID_PARAM1, f"turns {p1:g}")
+        if not (math.isfinite(p3) and 1.0 <= abs(p3) <= pr.mc_orbit_rad_max):
+            return MissionCheck(R.INVALID_PARAM3, f"radius {p3:g} m: |r| outside [1, "
+                                                  f"MC_ORBIT_RAD_MAX {pr.mc_orbit_rad_max:g}]")
+    if p is None:
+        p = np.full(3, np.nan)
+    h = np.asarray(home_W, dtype=float).reshape(3)
+    if math.isfinite(p[0]) and math.isfinite(p[1]):
+        d = math.hypot(p[0] - h[0], p[1] - h[1])
+        if d > MISSION_DIST_MAX_M:
+            return MissionCheck(R.INVALID, f"{d:.0f} m from home (at most "
+                                           f"{MISSION_DIST_MAX_M:g})")
+    up = float(p[2] - h[2])
+    low = 0.0 if cmd != MavCmd.NAV_TAKEOFF else 1e-3
+    if cmd != MavCmd.NAV_LAND and not math.isnan(up) and not low <= up <= MISSION_ALT_MAX_M:
+        return MissionCheck(R.INVALID_PARAM7, f"altitude {up:g} m above home")
+    return MissionCheck(R.ACCEPTED)
 
 
 def _setpoint_moved(old, new, tol_p: float = 0.01, tol_v: float = 0.01,
