@@ -127,9 +127,8 @@ class ControllerBuild:
 
 
 def controller_inputs(controller, params) -> tuple:
-    """The parameter sections ``controller`` is built from (its ``PARAM_SECTIONS``;
-    ControllerBase's default: every section but the commander's), as found in
-    ``params``: equal tuples, the same controller."""
+    """The parameter sections ``controller`` is built from (its ``PARAM_SECTIONS``), as
+    found in ``params``: equal tuples, the same controller."""
     return tuple(getattr(params, n) for n in controller.PARAM_SECTIONS)
 
 

@@ -14,12 +14,10 @@ table is the one place the record's fields are written).
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from flightstack.params import FlightParams
 from protocols.status import ControlStatus, StatusView
 
 from .types import Measurement
@@ -90,14 +88,13 @@ class ControllerBase:
 
     A subclass implements ``step`` (and ``set_trajectory``, ``reset``, ``prepare``,
     ``set_landed``); ``command`` is then ``step`` keeping its record, the record is
-    its own view, there are no events, nothing is prepared between samples, and it
-    is built from every parameter section but the commander's.
+    its own view, there are no events and nothing is prepared between samples. It
+    says which parameter sections it is built from (``PARAM_SECTIONS``): no default.
     """
 
     name: str
     trajectory: Any
-    PARAM_SECTIONS: ClassVar[tuple[str, ...]] = tuple(
-        f.name for f in dataclasses.fields(FlightParams) if f.name != "commander")
+    PARAM_SECTIONS: ClassVar[tuple[str, ...]]
     _last_status: ControlStatus | None = None
 
     def step(self, meas: Measurement) -> tuple[np.ndarray, ControlStatus]:

@@ -140,6 +140,7 @@ class _StepOnly(ControllerBase):
     """A controller with a step and nothing else: the base class gives the rest."""
 
     name = "step-only"
+    PARAM_SECTIONS = ("vehicle",)
 
     def __init__(self, trajectory):
         self.trajectory = trajectory
@@ -172,5 +173,4 @@ def test_the_base_class_gives_a_step_only_controller_the_rest_of_the_protocol():
     assert c.status_view() is c.status() and c.status().t == 0.5
     assert np.isnan(c.status().k_t) and c.status().x_pred is None  # the fields it lacks
     assert c.pop_events() == [] and c.prepare_next(0.502) is None
-    assert "commander" not in c.PARAM_SECTIONS and "vehicle" in c.PARAM_SECTIONS
     msgs.decode(msgs.encode_status_record(c.status_view(), c.name, 0))
