@@ -129,7 +129,7 @@ def _start(args) -> int:
     from protocols.frames import Home
 
     from .commander import Commander
-    from .gcs import GcsLinks
+    from .mavlink import GcsLinks
     from .param_store import ParamStore
 
     home = Home(*args.home)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-from flightstack import gcs as G
+from flightstack.mavlink import link as G
 from flightstack.param_store import ParamStore, int_from_wire, int_to_wire
 from flightstack.params import load_params
 from protocols import frames, px4

@@ -13,9 +13,9 @@ import pytest
 from test_gcs import HOME, HOME_W, Rig, Source, State, _client, drain, recv
 
 from flightstack import commander as cm
-from flightstack import gcs as G
 from flightstack.commander import Commander
 from flightstack.control.types import Measurement
+from flightstack.mavlink import link as G
 from flightstack.param_store import ParamStore
 from flightstack.params import load_params
 from protocols import frames

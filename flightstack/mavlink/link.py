@@ -230,8 +230,8 @@ from protocols import mavlink as mav
 from protocols.frames import PX4_HOME, Home
 from protocols.ports import ports
 
-from .commander import MissionItem
-from .param_store import ParamStore
+from ..commander import MissionItem
+from ..param_store import ParamStore
 
 M = mav.mavlink
 log = logging.getLogger("flightstack.gcs")
