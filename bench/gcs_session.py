@@ -28,6 +28,10 @@ aside:
   were sampled): the same message types, rates within 15 %, and every field that is
   constant through one recording constant with the same value in the other.
 
+What the vehicle sent before its first state sample (the links' first burst at start,
+caught or not depending on when the recorder's socket was bound) is counted, not
+compared.
+
 It prints one line per check and returns 1 when any check differs.
 """
 
@@ -321,13 +325,22 @@ def _key(msg) -> tuple:
     return tuple((k, repr(v)) for k, v in sorted(_fields(msg).items()))
 
 
-def _split(msgs: list) -> tuple[list, dict]:
+def _split(msgs: list) -> tuple[list, dict, int]:
+    """(sent, the vehicle's messages by type, startup messages left out): what the vehicle
+    sent before its first state sample (its first ATTITUDE) is the links' first burst,
+    caught or not depending on when the recorder's socket was bound: not compared."""
     sent = [m for m in msgs if m.get_srcSystem() == GCS_SYSID and m.get_type() != "HEARTBEAT"]
     by_type: dict[str, list] = {}
+    started, startup = False, 0
     for m in msgs:
-        if (m.get_srcSystem(), m.get_srcComponent()) == VEHICLE:
-            by_type.setdefault(m.get_type(), []).append(m)
-    return sent, by_type
+        if (m.get_srcSystem(), m.get_srcComponent()) != VEHICLE:
+            continue
+        started = started or m.get_type() == "ATTITUDE"
+        if not started:
+            startup += 1
+            continue
+        by_type.setdefault(m.get_type(), []).append(m)
+    return sent, by_type, startup
 
 
 def _sequence(name: str, a: list, b: list, out: list) -> None:
@@ -360,9 +373,10 @@ def _show(values: set) -> str:
 def compare(path_a: Path, path_b: Path) -> list[tuple[str, bool, str]]:
     """(check, same, detail) for the checks of the module docstring."""
     ma, mb = read_tlog(path_a), read_tlog(path_b)
-    sent_a, ta = _split(ma)
-    sent_b, tb = _split(mb)
-    out: list[tuple[str, bool, str]] = []
+    sent_a, ta, start_a = _split(ma)
+    sent_b, tb, start_b = _split(mb)
+    out: list[tuple[str, bool, str]] = [
+        ("before the first state sample (not compared)", True, f"{start_a} vs {start_b}")]
     _sequence("sent by the ground station", sent_a, sent_b, out)
     for t in SESSION_TYPES:
         if t in ta or t in tb:
