@@ -21,7 +21,7 @@ os.environ.setdefault("MAVLINK_DIALECT", "common")
 from pymavlink import mavutil  # noqa: E402 - after the MAVLink 2 environment
 
 from bench.sitl_pair import Pair, wait_for_line  # noqa: E402
-from flightstack.mavlink import link as G  # noqa: E402
+from flightstack import mavlink as G  # noqa: E402
 from protocols import frames  # noqa: E402
 from tests.mavlink_client import command, drain, pump, udp_port  # noqa: E402
 

@@ -1,4 +1,5 @@
-"""GcsLinks over real loopback UDP, pymavlink as the ground station, a fake commander."""
+"""GcsLinks over real loopback UDP, pymavlink as the ground station, a fake commander that
+implements the commander's API (flightstack.commander_api.CommanderApi) with its types."""
 
 import math
 import os
@@ -6,12 +7,23 @@ import socket
 import struct
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from flightstack.mavlink import link as G
+from flightstack import commander as cm
+from flightstack import mavlink as G
+from flightstack.commander import Commander
+from flightstack.commander_api import (
+    CommanderState,
+    CommandResult,
+    MissionCheck,
+    MissionItem,
+    MissionProgress,
+    StatusText,
+)
+from flightstack.node import TelemetrySample
 from flightstack.param_store import ParamStore, int_from_wire, int_to_wire
 from flightstack.params import load_params
 from protocols import frames, px4
@@ -25,44 +37,31 @@ from pymavlink import mavutil  # noqa: E402 - after the dialect environment
 M = mav.mavlink
 HOME = frames.PX4_HOME
 HOME_W = (0.0, 0.0, 1.0)  # the commander's home, 1 m above the local origin
+PARAMS = load_params()
 
 
 # --- fakes --------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class CommandResult:
-    result: int
-    text: str = ""
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    armed: bool = False
-    custom_mode: int = 3 << 16  # POSCTL
-    base_mode: int = 1 | 16 | 64
-    system_status: int = 3
-    landed_state: int = 1
-    home_W: tuple = HOME_W
-    t: float | None = None
-
-
-@dataclass(frozen=True)
-class StatusText:
-    severity: int
-    text: str
+def snapshot(**changes) -> CommanderState:
+    """The real commander's snapshot on the ground (home at HOME_W), armable, with
+    ``changes``."""
+    base = Commander(PARAMS.commander, PARAMS.vehicle, np.asarray(HOME_W)).snapshot()
+    return replace(base, **{"armable": True, **changes})
 
 
 class FakeCommander:
-    """The commander's shape: every request recorded, results configurable."""
+    """The commander's API (CommanderApi): every request recorded, results configurable;
+    mission items are judged by the real rules (flightstack.commander.check_mission_item)."""
 
     def __init__(self):
         self.lock = threading.Lock()
         self.calls = []
         self.results = {}
         self.raise_on = set()
-        self.state = Snapshot()
-        self.texts = []
+        self.state = snapshot()
+        self.texts: list[StatusText] = []
+        self.mission: list[MissionItem] = []
 
     def _call(self, name, *args, **kw):
         with self.lock:
@@ -75,50 +74,60 @@ class FakeCommander:
         with self.lock:
             return [c for c in self.calls if c[0] == name]
 
-    def arm(self, arm, force=False):
-        return self._call("arm", arm, force=force)
-
-    def takeoff(self, alt_m=None):
-        return self._call("takeoff", alt_m)
-
-    def land(self):
-        return self._call("land")
-
-    def rtl(self):
-        return self._call("rtl")
-
-    def set_mode(self, main, sub=0):
-        return self._call("set_mode", main, sub)
-
-    def reposition(self, p_W, speed=None):
-        return self._call("reposition", list(p_W), speed)
-
-    def orbit(self, center_W, radius, speed):
-        return self._call("orbit", list(center_W), radius, speed)
-
-    def change_speed(self, speed):
-        return self._call("change_speed", speed)
-
-    def offboard_setpoint(self, t, p_W, v_W=None, yaw=0.0):
-        self._call("offboard_setpoint", t, None if p_W is None else list(p_W),
-                   None if v_W is None else list(v_W), yaw)
-
-    def snapshot(self):
+    def snapshot(self) -> CommanderState:
         return self.state
 
-    def pop_texts(self):
+    def pop_texts(self) -> list[StatusText]:
         with self.lock:
             out, self.texts = self.texts, []
         return out
 
+    def arm(self, arm: bool, force: bool = False) -> CommandResult:
+        return self._call("arm", arm, force=force)
 
-@dataclass
-class State:
-    t: float
-    p_W: np.ndarray
-    q_WB: np.ndarray
-    v_W: np.ndarray
-    omega_B: np.ndarray
+    def takeoff(self, alt_m: float | None = None) -> CommandResult:
+        return self._call("takeoff", alt_m)
+
+    def land(self) -> CommandResult:
+        return self._call("land")
+
+    def rtl(self) -> CommandResult:
+        return self._call("rtl")
+
+    def set_mode(self, main: int, sub: int = 0) -> CommandResult:
+        return self._call("set_mode", main, sub)
+
+    def mission_start(self) -> CommandResult:
+        return self._call("mission_start")
+
+    def change_speed(self, speed: float) -> CommandResult:
+        return self._call("change_speed", speed)
+
+    def orbit(self, center_W, radius: float, speed: float) -> CommandResult:
+        return self._call("orbit", list(center_W), radius, speed)
+
+    def reposition(self, p_W, speed: float | None = None) -> CommandResult:
+        return self._call("reposition", list(p_W), speed)
+
+    def offboard_setpoint(self, t: float, p_W, v_W=None, yaw: float | None = 0.0) -> None:
+        self._call("offboard_setpoint", t, None if p_W is None else list(p_W),
+                   None if v_W is None else list(v_W), yaw)
+
+    def gcs_heartbeat(self, t: float) -> None:
+        self._call("gcs_heartbeat", t)
+
+    def check_mission_item(self, item: MissionItem) -> MissionCheck:
+        return cm.check_mission_item(item, PARAMS.commander, self.state.home_W)
+
+    def set_mission(self, items: list[MissionItem]) -> CommandResult:
+        self.mission = list(items)
+        return self._call("set_mission", list(items))
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        return self._call("set_mission_current", seq)
+
+    def mission_progress(self) -> MissionProgress:
+        return MissionProgress(0, len(self.mission), (), 0, False, False)
 
 
 YAW = math.radians(30.0)
@@ -126,6 +135,15 @@ P_W = np.array([1.0, 2.0, 3.0])
 Q_WB = np.array([math.cos(YAW / 2), 0.0, 0.0, math.sin(YAW / 2)])
 V_W = np.array([0.5, -0.2, 0.1])
 OMEGA_B = np.array([0.01, 0.02, 0.03])
+P_REF_W = np.array([1.1, 2.1, 3.1])
+V_REF_W = np.array([0.4, -0.1, 0.0])
+U_ROTOR_N = np.full(4, 0.4 * PARAMS.vehicle.f_max_N)  # 40 % of the maximum thrust
+
+
+def sample(t, p_W=P_W, q_WB=Q_WB, v_W=V_W, omega_B=OMEGA_B, p_ref_W=P_REF_W, v_ref_W=V_REF_W,
+           u_rotor_N=U_ROTOR_N) -> TelemetrySample:
+    """A state sample as the flight node publishes it."""
+    return TelemetrySample(t, p_W, q_WB, v_W, omega_B, p_ref_W, v_ref_W, u_rotor_N)
 
 
 class Source:
@@ -138,7 +156,7 @@ class Source:
     def __call__(self):
         if not self.enabled:
             return None
-        return State(time.monotonic() - self.t0, P_W, Q_WB, V_W, OMEGA_B)
+        return sample(time.monotonic() - self.t0)
 
 
 def _client():
@@ -254,7 +272,7 @@ def test_heartbeat_content_and_rate_on_both_links(rig):
     assert m.get_srcSystem() == 1 and m.get_srcComponent() == 1 and m.mavlink_version == 3
     assert recv(rig.api, "HEARTBEAT", 1.5) is not None
     # the snapshot drives it
-    rig.cmdr.state = Snapshot(armed=True, custom_mode=px4.custom_mode(4, 3), base_mode=1 | 128
+    rig.cmdr.state = snapshot(armed=True, custom_mode=px4.custom_mode(4, 3), base_mode=1 | 128
                               | 4 | 8 | 16, system_status=4)
     m = recv(rig.gcs, "HEARTBEAT", 1.5, lambda m: m.system_status == 4)
     assert m.custom_mode == 50593792 and m.base_mode & 128
@@ -342,12 +360,14 @@ def test_takeoff_land_rtl_mode_mission_speed(rig):
     assert _last(rig, "set_mode")[1] == (4, 3)
     assert command(c, M.MAV_CMD_DO_SET_MODE, 128, 4, 3).result == D  # no custom-mode flag
     assert command(c, M.MAV_CMD_MISSION_START, 0, 0).result == A
-    assert _last(rig, "set_mode")[1] == (4, 4)
+    assert _last(rig, "mission_start")
     assert command(c, M.MAV_CMD_DO_CHANGE_SPEED, 1, 3.0, -1).result == A
     assert _last(rig, "change_speed")[1] == (3.0,)
     assert command(c, M.MAV_CMD_DO_CHANGE_SPEED, 1, -2.0, -1).result == A  # back to default
     assert _last(rig, "change_speed")[1] == (-2.0,)
-    assert command(c, M.MAV_CMD_DO_CHANGE_SPEED, 1, NAN).result == D
+    # the speed as sent: the commander decides (the real one refuses NaN, test_commander)
+    assert command(c, M.MAV_CMD_DO_CHANGE_SPEED, 1, NAN).result == A
+    assert math.isnan(_last(rig, "change_speed")[1][0])
     assert command(c, M.MAV_CMD_DO_CHANGE_SPEED, 2, 1.0).result == M.MAV_RESULT_UNSUPPORTED
     rig.cmdr.results["change_speed"] = CommandResult(D, "Change speed denied: 30 m/s above")
     assert command(c, M.MAV_CMD_DO_CHANGE_SPEED, 1, 30.0).result == D
@@ -559,7 +579,7 @@ def test_command_int_retransmission_and_a_mission_change_in_between(rig):
                                 0, 1, 0, 0, 0, 0, 0, 0, 0, 0)
     assert recv(c, "MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
     assert command(c, M.MAV_CMD_MISSION_START, confirmation=1).result == A
-    assert len([x for x in rig.cmdr.calls_of("set_mode") if x[1] == (4, 4)]) == 2
+    assert len(rig.cmdr.calls_of("mission_start")) == 2
 
 
 def test_handler_exception_is_caught_answered_failed_and_counted(rig):
@@ -772,7 +792,9 @@ def test_telemetry_content_in_wire_frames(rig):
 def test_no_state_no_position_messages_and_unhealthy_sensors():
     src = Source()
     src.enabled = False
-    r = Rig(source=src)
+    cmdr = FakeCommander()
+    cmdr.state = snapshot(armable=False)  # as the real commander without a measurement
+    r = Rig(commander=cmdr, source=src)
     try:
         assert recv(r.gcs, ["ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"], 0.5) is None
         ss = recv(r.gcs, "SYS_STATUS", 1.5)
@@ -790,7 +812,7 @@ def test_statustext_from_the_commander(rig):
     long = "Mission item 3: radius 2.00 m below the 3.00 m minimum for this speed, refused"
     with rig.cmdr.lock:
         rig.cmdr.texts += [StatusText(M.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost"),
-                           (M.MAV_SEVERITY_INFO, long)]
+                           StatusText(M.MAV_SEVERITY_INFO, long)]
     t1 = recv(rig.gcs, "STATUSTEXT", 1.0)
     assert (t1.severity, t1.text) == (M.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost")
     parts = [recv(rig.gcs, "STATUSTEXT", 1.0) for _ in range(2)]

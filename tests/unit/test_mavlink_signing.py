@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from flightstack.mavlink import link as G
+from flightstack import mavlink as G
 from flightstack.param_store import ParamStore
 from flightstack.params import load_params
 from protocols import mavlink as mav

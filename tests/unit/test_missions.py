@@ -1,5 +1,5 @@
-"""Missions: the MAVLink mission protocol of flightstack/gcs.py (upload, download, clear,
-refusals, retries) against the real Commander, and mission execution in the real
+"""Missions: the MAVLink mission protocol (flightstack/mavlink/missions.py: upload,
+download, clear, refusals, retries) against the real Commander, and mission execution in the real
 closed loop (sitl physics, the DCA controller) watched over MAVLink."""
 
 from __future__ import annotations
@@ -10,12 +10,13 @@ import time
 
 import numpy as np
 import pytest
-from test_gcs import HOME, HOME_W, Rig, Source, State, _client, drain, recv
+from test_gcs import HOME, HOME_W, Rig, Source, _client, drain, recv, sample
 
 from flightstack import commander as cm
+from flightstack import mavlink as G
 from flightstack.commander import Commander
 from flightstack.control.types import Measurement
-from flightstack.mavlink import link as G
+from flightstack.mavlink import missions as mission_manager
 from flightstack.param_store import ParamStore
 from flightstack.params import load_params
 from protocols import frames
@@ -320,7 +321,7 @@ def test_out_of_order_item_is_refused_and_the_expected_one_requested_again(rig):
 
 
 def test_lost_items_are_requested_again_then_the_upload_is_cancelled(rig, monkeypatch):
-    monkeypatch.setattr(G, "MISSION_ITEM_TIMEOUT_S", 0.1)
+    monkeypatch.setattr(mission_manager, "MISSION_ITEM_TIMEOUT_S", 0.1)
     c, good = rig.gcs, five_items()
     assert upload(c, good).type == M.MAV_MISSION_ACCEPTED
     drain(c)
@@ -522,7 +523,6 @@ def test_closed_loop_mission_takeoff_speed_circle_land():
     def fly(duration, until=None):
         for k in range(round(duration * sp.physics.sample_rate_hz)):
             s = sim.sample()
-            latest["s"] = State(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B)
             meas = Measurement(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B)
             out = cmd.update(s.t, meas)
             if out.trajectory_changed:
@@ -533,8 +533,12 @@ def test_closed_loop_mission_takeoff_speed_circle_land():
                     ctrl.prepare(s.t)
                 u, st = ctrl.step(meas)
                 log.append((s.t, *sim.truth().p_W, *st.p_ref_W, cmd.mission_progress().current))
+                latest["s"] = sample(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B, st.p_ref_W,
+                                     st.v_ref_W, u)
             else:
                 u = np.zeros(4)
+                latest["s"] = sample(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B, s.p_W,
+                                     np.zeros(3), np.zeros(4))
             state["armed"] = out.armed
             sim.advance(u)
             if k % 200 == 0:
