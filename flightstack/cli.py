@@ -17,7 +17,7 @@ from protocols.cli import (
 from protocols.ports import ports as instance_ports
 from protocols.schema import ConfigError
 
-from .params import load_params
+from .config import check_buildable, load_flight_params
 
 
 def _param_rows(obj, prefix=""):
@@ -98,7 +98,7 @@ def _start(args) -> int:
         fail("flightstack start", f"unknown controller {args.controller!r}; choose one of "
              f"{', '.join(CONTROLLERS)}")
     try:
-        params = load_params(args.params)
+        params = load_flight_params(args.params)
     except ConfigError as exc:
         fail("flightstack start", str(exc))
     center = np.array(args.hover_at, dtype=float)
@@ -139,7 +139,7 @@ def _start(args) -> int:
     params = dataclasses.replace(params, cascade=dataclasses.replace(
         params.cascade, controller=CONTROLLERS.index(args.controller)))
     try:
-        params.validate()  # the controller of --controller can be built from the file
+        check_buildable(params)  # the controller of --controller can be built from the file
     except ConfigError as exc:
         fail("flightstack start", str(exc))
     store = ParamStore(params)
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         return _start(args)
     if args.cmd == "params":
         try:
-            params = load_params(args.params)
+            params = load_flight_params(args.params)
         except ConfigError as exc:
             fail("flightstack params", str(exc))
         rows = list(_param_rows(params))

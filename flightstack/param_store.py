@@ -59,6 +59,9 @@ import numpy as np
 from protocols.mavlink_enums import MavParamType
 from protocols.schema import ConfigError
 
+from .config import check_buildable
+from .params import FlightParams
+
 MAX_NAME_LEN = 16  # PARAM_VALUE.param_id is char[16]
 
 #: Sections whose fields already are PX4 parameter names.
@@ -179,11 +182,16 @@ def float32_decimal(x: float) -> float:
 class ParamStore:
     """Every numeric schema value under a MAVLink name; get/set with validation."""
 
-    def __init__(self, params, *, read_only: frozenset[str] | set[str] = READ_ONLY_AT_RUNTIME):
+    def __init__(self, params, *, read_only: frozenset[str] | set[str] = READ_ONLY_AT_RUNTIME,
+                 check=None):
+        """``check(new_params)``: raises ConfigError when the whole cannot be used (by
+        default, for the flight stack's FlightParams, :func:`check_buildable`)."""
         if not dataclasses.is_dataclass(params):
             raise TypeError(f"params must be a dataclass of sections, got {type(params)!r}")
         self._lock = threading.Lock()
         self._params = params
+        self._check_whole = check if check is not None else (
+            check_buildable if isinstance(params, FlightParams) else None)
         self.version = 0
         # guard(info) -> reason or "": a veto from the vehicle's state, e.g. controller
         # parameters only while disarmed (the node rebuilds the controller on the ground)
@@ -338,8 +346,7 @@ class ParamStore:
             return int(x)
         return x
 
-    @staticmethod
-    def _replaced(params, info: ParamInfo, new_value):
+    def _replaced(self, params, info: ParamInfo, new_value):
         sec = getattr(params, info.section)
         if info.element is None:
             new_field = new_value
@@ -353,9 +360,8 @@ class ParamStore:
         if callable(post):
             post()
         new_params = dataclasses.replace(params, **{info.section: new_sec})
-        post = getattr(new_params, "validate", None)
-        if callable(post):
-            post()
+        if self._check_whole is not None:
+            self._check_whole(new_params)  # e.g. the controller can be rebuilt from it
         return new_params
 
     # --- wire encoding (PARAM_VALUE / PARAM_SET) -----------------------------------------

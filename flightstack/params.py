@@ -299,22 +299,10 @@ class FlightParams:
     nmrac: NmracParams
     commander: CommanderParams
 
-    def validate(self) -> None:
-        """The controller ``cascade.controller`` selects can be built from these values
-        (the checks across sections its constructor makes: e.g. the allocation's
-        G^T Q_f G + R_f I positive definite, the nominal gamma_0 inside the Rate MRAC's
-        bounds). Run at load and by the parameter store on every set, so a PARAM_SET
-        the controller could not be rebuilt with is refused with the reason."""
-        from flightstack.control.registry import check_params  # control imports params
-
-        try:
-            check_params(self)
-        except ConfigError:
-            raise
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-
 
 def load_params(path: str | Path | None = None) -> FlightParams:
-    """Load and validate the flight stack's parameter file (the shipped one when None)."""
+    """Load and validate the flight stack's parameter file (the shipped one when None),
+    section by section. Whether the selected controller can be built from it is
+    :func:`flightstack.config.load_flight_params` (the controllers import this module, so
+    this module does not import them)."""
     return load_file(FlightParams, DEFAULT_PARAMS if path is None else path)

@@ -54,7 +54,7 @@ class NmpcOuterLoop(ControllerBase):
     @classmethod
     def check(cls, params: FlightParams) -> None:
         """ValueError if the controller cannot be built from ``params``: the checks its
-        constructor makes, without building anything (FlightParams.validate runs them,
+        constructor makes, without building anything (flightstack.config.check_buildable runs them,
         so the parameter store refuses a set the controller could not be rebuilt with)."""
         c = params.cascade
         ratio = c.inner_rate_hz / c.nmpc_rate_hz

@@ -352,7 +352,7 @@ class Nmpc:
     @staticmethod
     def check(params: NmpcParams) -> None:
         """ValueError if an NMPC cannot be built from ``params`` (the parameter store
-        refuses such a set through FlightParams.validate)."""
+        refuses such a set through flightstack.config.check_buildable)."""
         if params.qp_solver not in QP_SOLVERS:
             raise ValueError(f"nmpc.qp_solver: unknown solver {params.qp_solver!r} "
                              f"(known: {', '.join(QP_SOLVERS)})")

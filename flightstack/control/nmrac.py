@@ -185,7 +185,7 @@ class Nmrac(ControllerBase):
     @staticmethod
     def check(params: FlightParams) -> None:
         """ValueError if the controller cannot be built from ``params`` (its
-        constructor's checks; FlightParams.validate runs them)."""
+        constructor's checks; flightstack.config.check_buildable runs them)."""
         v, p = params.vehicle, params.nmrac
         J = v.J_B
         theta_0 = np.array([J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[1, 2], J[0, 2], 0.0, 0.0])

@@ -31,8 +31,9 @@ class Conn:
 
 
 class Vehicle:
-    """A flight node for ground stations (commander, parameter store), fed ODOMETRY
-    directly; ``fly()`` force-arms it hovering at 2 m, so the adaptation runs."""
+    """A flight node for ground stations (commander, parameter store), fed its samples
+    (ODOMETRY, then the HIL_SENSOR that triggers the step) directly; ``fly()``
+    force-arms it hovering at 2 m, so the adaptation runs."""
 
     def __init__(self, controller="dca"):
         params = dataclasses.replace(P0, cascade=dataclasses.replace(
@@ -51,7 +52,9 @@ class Vehicle:
             self.k += 1
             m = mav.odometry(2000 * self.k, (0.0, 0.0, self.z), (1.0, 0.0, 0.0, 0.0),
                              (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-            self.node._on_odometry(m, self.conn)
+            self.node._on_odometry(m)
+            self.node._on_sample(mav.hil_sensor(2000 * self.k, (0.0, 0.0, 9.80665),
+                                                (0.0, 0.0, 0.0)), self.conn)
 
     def fly(self):
         self.z = HOVER_Z
@@ -219,8 +222,10 @@ def test_a_parameter_file_the_controller_cannot_be_built_from_is_refused_at_load
                                               "Q_f = [0.0, 100.0, 100.0, 10.0]")
     bad = tmp_path / "params.toml"
     bad.write_text(text)
+    from flightstack.config import load_flight_params
+
     with pytest.raises(ConfigError, match="positive definite"):
-        load_params(bad)
+        load_flight_params(bad)
 
 
 # --- the rebuild off the step thread ---------------------------------------------------
