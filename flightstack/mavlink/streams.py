@@ -21,8 +21,9 @@ HDOP 0.8, VDOP 1.2, 12 satellites), VFR_HUD, ODOMETRY (pose LOCAL_NED, twist BOD
 :func:`protocols.mavlink.odometry`), POSITION_TARGET_LOCAL_NED (the reference flown)
 and ACTUATOR_OUTPUT_STATUS (the rotor commands as fractions of the rotor's maximum
 thrust). Position messages are sent only when there is a sample. ``time_boot_ms`` is the
-sample's ``t``. VFR_HUD's throttle is 0 (what the snapshot was probed for, throttle_pct,
-it never had). SYS_STATUS: gyro, accel, mag, absolute pressure, GPS,
+sample's ``t``. VFR_HUD's throttle is the collective thrust command relative to its
+maximum, 0..100 % (PX4 reports its normalised thrust setpoint): the sum of the rotor
+commands over rotors x VEH_F_MAX. SYS_STATUS: gyro, accel, mag, absolute pressure, GPS,
 AHRS, control and motor bits and battery, present and enabled; healthy while a new sample
 arrived within :data:`~flightstack.mavlink.vehicle.STATE_FRESH_S`; PREARM_CHECK
 (268435456) healthy when the snapshot's ``armable``. ``load`` is this process's CPU share
@@ -195,6 +196,18 @@ class ProtocolVersionMessage(M.MAVLink_message):
         payload = self.unpacker.pack(self.version, self.min_version, self.max_version,
                                      self.spec_version_hash, self.library_version_hash)
         return self._pack(mav_obj, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+def throttle_pct(u_rotor_N, f_max_N: float) -> int:
+    """VFR_HUD.throttle: the collective thrust command relative to its maximum (n rotors
+    at ``f_max_N``), 0..100 %."""
+    n = len(u_rotor_N)
+    if n == 0 or not f_max_N > 0.0:
+        return 0
+    frac = float(sum(float(x) for x in u_rotor_N)) / (n * f_max_N)
+    if not math.isfinite(frac):
+        return 0
+    return int(round(100.0 * min(1.0, max(0.0, frac))))
 
 
 class Streams:
@@ -422,7 +435,7 @@ class Streams:
         if w is None:
             return None
         hdg = int(round(math.degrees(w.heading_rad))) % 360
-        throttle = 0  # the snapshot has no throttle_pct (as the link read it): always 0
+        throttle = throttle_pct(w.state.u_rotor_N, self.params.current().vehicle.f_max_N)
         return M.MAVLink_vfr_hud_message(w.ground_speed, w.ground_speed, hdg, throttle,
                                          w.alt, w.climb)
 

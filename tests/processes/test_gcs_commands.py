@@ -22,6 +22,7 @@ from pymavlink import mavutil  # noqa: E402 - after the MAVLink 2 environment
 
 from bench.sitl_pair import Pair, wait_for_line  # noqa: E402
 from flightstack import mavlink as G  # noqa: E402
+from flightstack.params import load_params  # noqa: E402
 from protocols import frames  # noqa: E402
 from tests.mavlink_client import command, drain, pump, udp_port  # noqa: E402
 
@@ -120,6 +121,23 @@ def test_mode_sequence_a_b_a_within_the_duplicate_window_ends_in_a(vehicle,
         # the mode the HEARTBEAT reports (1 Hz): A, and it stays A
         _wait_mode(m, a, 5)
         assert [_mode(hb) for hb in _heartbeats(m, 2, 5)] == [a, a]
+
+
+def test_vfr_hud_throttle_is_the_hover_thrust(vehicle):
+    """VFR_HUD.throttle is the collective thrust command relative to its maximum: 0 on the
+    ground disarmed, about m g / (4 VEH_F_MAX) in a hover (1.9 kg, 16 N rotors: 29 %). It
+    was always 0 (the link read a ``throttle_pct`` the commander never had)."""
+    _pair, m = vehicle
+    drain(m)
+    hud = _recv(m, "VFR_HUD")
+    assert hud is not None and hud.throttle == 0
+    _fly(m)
+    pump(m, 2.0)  # settled in the hover
+    drain(m)
+    veh = load_params().vehicle  # the shipped parameters, as the flight stack starts
+    hover = 100 * veh.mass_kg * 9.80665 / (4 * veh.f_max_N)
+    got = [_recv(m, "VFR_HUD").throttle for _ in range(8)]
+    assert all(abs(x - hover) < 4.0 for x in got), (got, hover)
 
 
 # --- ±inf -----------------------------------------------------------------------------------

@@ -789,6 +789,30 @@ def test_telemetry_content_in_wire_frames(rig):
     np.testing.assert_allclose(decoded.v_W, V_W, atol=1e-6)
 
 
+def test_vfr_hud_throttle_is_the_collective_thrust_command(rig):
+    """VFR_HUD.throttle: the rotor commands' sum over rotors x VEH_F_MAX, 0..100 % (PX4
+    reports its normalised thrust setpoint). It read a ``throttle_pct`` the commander's
+    snapshot never had: always 0. The stream alone, with the real commander, then on the
+    wire."""
+    from flightstack.mavlink.streams import Streams
+    from flightstack.mavlink.vehicle import VehicleView
+
+    f_max = PARAMS.vehicle.f_max_N
+    latest = {"s": sample(1.0, u_rotor_N=np.array([0.3, 0.4, 0.5, 0.6]) * f_max)}
+    counters = {"handler_errors": 0}
+    cmdr = Commander(PARAMS.commander, PARAMS.vehicle, np.asarray(HOME_W))
+    view = VehicleView(cmdr, lambda: latest["s"], HOME, counters)
+    streams = Streams(1, view, ParamStore(PARAMS), None, counters, lambda: 0)
+    assert streams.vfr_hud().throttle == 45
+    latest["s"] = sample(1.1, u_rotor_N=np.zeros(4))  # disarmed: nothing commanded
+    assert streams.vfr_hud().throttle == 0
+    latest["s"] = sample(1.2, u_rotor_N=np.full(4, 2.0 * f_max))  # beyond the maximum
+    assert streams.vfr_hud().throttle == 100
+    assert counters["handler_errors"] == 0
+    hud = recv(rig.gcs, "VFR_HUD", 1.0)
+    assert hud is not None and hud.throttle == 40  # U_ROTOR_N: 40 % of VEH_F_MAX each
+
+
 def test_no_state_no_position_messages_and_unhealthy_sensors():
     src = Source()
     src.enabled = False
