@@ -109,6 +109,31 @@ EYE_TARGET_W = [0.3, 0.3, 1.4]
 #: The name of the blueprint's position plot (replay reads the data back through it).
 POSITION_VIEW = "Position vs reference (m)"
 
+#: Where each field of the controller status record (protocols.status.CONTROL_STATUS)
+#: goes in the log: an entity path, or None with the reason it is not logged. A field
+#: added to the record fails tests/unit/test_rrd_report.py until it is placed here.
+STATUS_FIELDS: dict[str, tuple[str | None, str]] = {
+    "t": (None, "the timeline itself (sim_time)"),
+    "u_rotor_N": ("plots/rotors/command", ""),
+    "p_ref_W": ("plots/position_ref", "also world/trajectory/reference and the errors"),
+    "v_ref_W": ("plots/velocity_ref", "also the velocity error"),
+    "T_d_N": ("plots/thrust/collective", "series T_d"),
+    "T_a_N": ("plots/thrust/collective", "series T_a"),
+    "k_t": ("plots/adaptation/k_t", ""),
+    "gamma": ("plots/adaptation/gamma", ""),
+    "e_v_W": ("plots/error/e_v", ""),
+    "e_omega_B": ("plots/error/e_omega", ""),
+    "nmpc_ran": ("plots/nmpc/solve_ms", "the solve time is logged where the NMPC ran"),
+    "nmpc_solve_s": ("plots/nmpc/solve_ms", "in ms"),
+    "x_pred": ("world/nmpc/prediction", "its positions, at ~10 Hz"),
+    "omega_d_B": (None, "not logged yet: the outer loop's rate command (the body rate "
+                        "plot shows the measured one)"),
+    "tau_a_B": (None, "not logged yet: the torque command (the rotor thrusts show it)"),
+    "saturated": (None, "not logged yet: the rotor commands at their bounds show it"),
+    "wrench_unallocated": (None, "not logged yet"),
+    "nmpc_status": (None, "not logged yet: failures reach the events as STATUSTEXT"),
+}
+
 #: Every entity RrdLogger writes (3D ones only while there is something to show).
 ENTITIES = (WORLD, VEHICLE, VEHICLE_FRAME, VEHICLE_ROTORS, TRAJ_TRUE, TRAJ_REF, PAYLOAD,
             IMPACT, NMPC_PREDICTION, POSITION, POSITION_REF, VELOCITY, VELOCITY_REF,

@@ -507,3 +507,20 @@ def test_display_rotors_match_the_simulated_airframe():
     from sitl.airframe import load_airframe
 
     np.testing.assert_allclose(rrd.X650_ROTORS_B, load_airframe().rotor_positions_B)
+
+
+def test_every_status_field_is_placed_in_the_log(logged):
+    """Each field of the status record is logged somewhere or skipped with a reason, and
+    every entity named is really in the file (a new field fails here until placed)."""
+    from protocols.status import CONTROL_STATUS
+
+    names = [f.name for f in CONTROL_STATUS]
+    assert set(layout.STATUS_FIELDS) == set(names), set(names) ^ set(layout.STATUS_FIELDS)
+    path, *_ = logged
+    entities = {c.entity_path.lstrip("/") for c in rr.chunk.RrdReader(path).stream()}
+    for name, (entity, why) in layout.STATUS_FIELDS.items():
+        if entity is None:
+            assert why, f"{name}: skipped without a reason"
+        else:
+            assert entity in entities, (name, entity)
+
