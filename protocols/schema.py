@@ -6,12 +6,18 @@ with :func:`load`; a missing key, an unknown key, a wrong type, a wrong length
 or a value out of bounds raises :class:`ConfigError` naming the dotted key.
 There are no silent defaults: the shipped TOML files hold every value, and the
 same schema later serves the MAVLink parameter protocol.
+
+A field typed ``dict[str, SomeDataclass]`` is a table of named tables (e.g. the
+simulator's sensing profiles, ``[sensing.profiles.NAME]``): every entry is
+validated as ``SomeDataclass`` under its dotted key; names are TOML bare keys
+(letters, digits, ``_`` and ``-``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import typing
 from pathlib import Path
@@ -40,6 +46,9 @@ def param(
 
 def fields_of(cls: type) -> tuple[dataclasses.Field, ...]:
     return dataclasses.fields(cls)
+
+
+_NAME = re.compile(r"[A-Za-z0-9_-]+")
 
 
 def _check_number(key: str, value: Any, meta: dict, kind: type) -> float | int:
@@ -86,6 +95,18 @@ def _convert(key: str, value: Any, tp: Any, meta: dict) -> Any:
             _convert(f"{key}[{i}]", v, inner, {**meta, "length": None})
             for i, v in enumerate(value)
         )
+    if origin is dict:
+        key_t, inner = typing.get_args(tp)
+        if key_t is not str or not dataclasses.is_dataclass(inner):  # pragma: no cover
+            raise ConfigError(f"{key}: unsupported schema type {tp!r}")
+        if not isinstance(value, dict):
+            raise ConfigError(f"{key}: expected a table of tables, got {value!r}")
+        if not value:
+            raise ConfigError(f"{key}: expected at least one entry")
+        for name in value:
+            if not _NAME.fullmatch(name):
+                raise ConfigError(f"{key}.{name}: not a name (letters, digits, _ and - only)")
+        return {name: _convert(f"{key}.{name}", v, inner, meta) for name, v in value.items()}
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
             raise ConfigError(f"{key}: expected a table, got {value!r}")

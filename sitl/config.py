@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,6 +44,58 @@ class SensorParams:
     sigma_accel_m_s2: float = param(unit="m/s^2", min=0.0, max=5.0, doc="accel noise std")
 
 
+#: The sigmas a profile's noise_scale multiplies: the state the controller gets
+#: (position, velocity, attitude, body rate). The accelerometer's is not scaled.
+STATE_SIGMAS = ("sigma_p_m", "sigma_v_m_s", "sigma_theta_rad", "sigma_omega_rad_s")
+
+
+@dataclass(frozen=True)
+class SensingProfile:
+    """How the vehicle is sensed in a run (sim.toml ``[sensing.profiles.NAME]``).
+
+    The four state-noise sigmas of ``[sensors]`` times ``noise_scale`` (their
+    ratios kept); the pose feed (ODOMETRY: position, attitude, velocity) at
+    ``pose_rate_hz``, decimated from the sample grid, each frame delivered
+    ``latency_s`` after it was taken (sitl/sensing.py). The IMU (HIL_SENSOR:
+    gyro, accelerometer) comes every sample, without latency.
+    """
+
+    noise_scale: float = param(unit="1", min=0.0, max=100.0,
+                               doc="factor on the four state-noise sigmas of [sensors]")
+    pose_rate_hz: float = param(unit="Hz", min=1.0, max=10000.0,
+                                doc="pose feed (ODOMETRY) rate, at most the sample rate")
+    latency_s: float = param(unit="s", min=0.0, max=1.0,
+                             doc="pose feed latency, a whole number of sample periods")
+
+    def sensors(self, base: SensorParams) -> SensorParams:
+        """``base`` with the four state sigmas scaled (x 1.0 leaves them as they are)."""
+        k = self.noise_scale
+        return dataclasses.replace(base, **{n: getattr(base, n) * k for n in STATE_SIGMAS})
+
+    def latency_samples(self, sample_rate_hz: float) -> int:
+        return round(self.latency_s * sample_rate_hz)
+
+
+@dataclass(frozen=True)
+class SensingParams:
+    profile: str = param(unit="", doc="the profile a run uses unless told otherwise")
+    profiles: dict[str, SensingProfile] = param(unit="", doc="the sensing profiles by name")
+
+    def validate(self) -> None:
+        self.check_name(self.profile)
+
+    def check_name(self, name: str, key: str = "sensing.profile") -> None:
+        """A ConfigError naming ``key`` (the file's key, or a CLI's option) unless
+        ``name`` is one of the profiles."""
+        if name not in self.profiles:
+            raise ConfigError(f"{key}: {name!r} is not a sensing profile "
+                              f"(sensing.profiles: {', '.join(self.profiles)})")
+
+    @property
+    def selected(self) -> SensingProfile:
+        return self.profiles[self.profile]
+
+
 @dataclass(frozen=True)
 class ScenarioDefaults:
     duration_s: float = param(unit="s", min=0.01, max=3600.0, doc="run length")
@@ -58,8 +112,63 @@ class ScenarioDefaults:
 class SimParams:
     physics: PhysicsParams
     sensors: SensorParams
+    sensing: SensingParams
     scenario: ScenarioDefaults
 
+    def validate(self) -> None:
+        """What the sections must agree on: each profile's feed against the sample
+        rate, its scaled sigmas within the [sensors] bounds."""
+        fs = self.physics.sample_rate_hz
+        bounds = {f.name: f.metadata["max"] for f in dataclasses.fields(SensorParams)}
+        for name, pr in self.sensing.profiles.items():
+            key = f"sensing.profiles.{name}"
+            if pr.pose_rate_hz > fs:
+                raise ConfigError(f"{key}.pose_rate_hz: {pr.pose_rate_hz!r} is above the "
+                                  f"sample rate physics.sample_rate_hz = {fs!r} Hz")
+            n = pr.latency_s * fs
+            if abs(n - round(n)) > 1e-6:
+                raise ConfigError(f"{key}.latency_s: {pr.latency_s!r} s is not a whole number "
+                                  f"of sample periods (1/{fs!r} s)")
+            for sig in STATE_SIGMAS:
+                v = getattr(self.sensors, sig) * pr.noise_scale
+                if not math.isfinite(v) or v > bounds[sig]:
+                    raise ConfigError(f"{key}.noise_scale: {pr.noise_scale!r} makes "
+                                      f"sensors.{sig} {v!r}, above its maximum {bounds[sig]}")
 
-def load_sim_params(path: str | Path | None = None) -> SimParams:
-    return load_file(SimParams, DEFAULT_SIM if path is None else path)
+    @property
+    def sensing_name(self) -> str:
+        return self.sensing.profile
+
+    @property
+    def sensing_profile(self) -> SensingProfile:
+        return self.sensing.selected
+
+    def with_sensing(self, name: str | None, profile: SensingProfile | None = None,
+                     key: str = "sensing.profile") -> SimParams:
+        """These parameters flying the profile ``name`` (None: the file's choice).
+
+        With ``profile`` it is added under ``name`` (or replaces the profile of that
+        name): a profile made in code, e.g. another noise scale for a sweep. An
+        unknown name raises a ConfigError naming ``key`` (a CLI passes its option).
+        """
+        if name is None:
+            if profile is not None:
+                raise ValueError("a profile needs a name")
+            return self
+        profiles = dict(self.sensing.profiles)
+        if profile is not None:
+            profiles[name] = profile
+        sensing = dataclasses.replace(self.sensing, profile=name, profiles=profiles)
+        sensing.check_name(name, key)
+        out = dataclasses.replace(self, sensing=sensing)
+        out.validate()
+        return out
+
+
+def load_sim_params(path: str | Path | None = None, sensing: str | None = None,
+                    key: str = "sensing.profile") -> SimParams:
+    """The simulator's parameters (the shipped file by default), flying the sensing
+    profile ``sensing`` (None: the file's ``sensing.profile``); an unknown profile is
+    a ConfigError naming ``key``."""
+    sp = load_file(SimParams, DEFAULT_SIM if path is None else path)
+    return sp.with_sensing(sensing, key=key)

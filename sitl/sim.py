@@ -3,6 +3,11 @@
 Physics runs at ``physics.dt_s`` (RK4, 0.5 ms) with rotor commands held
 between samples; sensors are sampled every ``steps_per_sample`` steps.
 Time is an integer step count times dt, so sample times are exact.
+
+The parameters' sensing profile (``params.sensing``) sets the noise (the state
+sigmas scaled) and the pose feed (:mod:`sitl.sensing`): :meth:`Simulation.sense`
+is a sample as the flight stack gets it, the IMU of now and the pose frame
+delivered now, if any.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from .payload import (
     unloaded,
 )
 from .scenario import PayloadDrop, Scenario
+from .sensing import PoseFeed
 from .sensors import Sensors, SensorSample
 
 
@@ -62,7 +68,10 @@ class Simulation:
         self.model = ph.model
         self.steps_per_sample = ph.steps_per_sample
         self.stepper = dyn.Stepper(ph.model, ph.dt_s)
-        self.sensors = Sensors(params.sensors, scenario.seed)
+        self.sensing = params.sensing_profile
+        self.sensors = Sensors(self.sensing.sensors(params.sensors), scenario.seed)
+        self.feed = PoseFeed(ph.sample_rate_hz, self.sensing.pose_rate_hz,
+                             self.sensing.latency_samples(ph.sample_rate_hz))
         self.k = 0
         self.mass = unloaded(airframe.mass_kg, airframe.J_B)
         self._set_mass(self.mass)
@@ -273,6 +282,20 @@ class Simulation:
         a_W = self.stepper.derivative()[dyn.V_W]
         return self.sensors.sample_lists(x[dyn.P_W], x[dyn.Q_WB], x[dyn.V_W],
                                          x[dyn.OMEGA_B], a_W, self.g)
+
+    def sense(self) -> tuple[SensorSample, SensorSample | None]:
+        """The current sample as the flight stack gets it, drawn once per sample (the
+        sensing profile's feed): (the sample now, whose gyro and accelerometer are the
+        IMU's, the pose frame delivered now or None). The frame is the sample it was
+        taken at (its ``t`` the time taken)."""
+        s = self.sample()
+        return s, self.feed.push(self.k // self.steps_per_sample, s)
+
+    def sense_lists(self) -> tuple[tuple, tuple | None]:
+        """:meth:`sense` as float lists (the simulator's 500 Hz path): (the vectors of
+        :meth:`sample_lists` now, (t taken, those vectors then) or None)."""
+        s = self.sample_lists()
+        return s, self.feed.push(self.k // self.steps_per_sample, (self.t, s))
 
     @property
     def diverged(self) -> bool:

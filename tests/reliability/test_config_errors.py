@@ -1,7 +1,8 @@
 """Every bad value in the parameter, airframe and simulator files gets a clear error
-naming its field: each numeric field of each shipped file, pushed past its bound, set
-to the wrong type and removed, is refused with a ConfigError naming the dotted key;
-through the CLIs, the same with exit code 2 and one line."""
+naming its field: each numeric field of each shipped file (each sensing profile's
+too), pushed past its bound, set to the wrong type and removed, is refused with a
+ConfigError naming the dotted key; through the CLIs, the same with exit code 2 and
+one line."""
 
 import dataclasses
 import math
@@ -20,15 +21,24 @@ from sitl.config import DEFAULT_SIM, SimParams
 FILES = [(FlightParams, DEFAULT_PARAMS), (Airframe, DEFAULT_AIRFRAME), (SimParams, DEFAULT_SIM)]
 
 
-def _resolve(cls):
+def _resolve(cls, data):
+    """(dotted key, metadata, type) of every field of ``cls`` in the file's ``data``; a
+    table of named tables (dict[str, Dataclass], the sensing profiles) gives each of
+    its entries' fields, and itself."""
     import typing
 
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         kind = hints[f.name]
         if dataclasses.is_dataclass(kind):
-            for key, meta, k2 in _resolve(kind):
+            for key, meta, k2 in _resolve(kind, data[f.name]):
                 yield f"{f.name}.{key}", meta, k2
+        elif typing.get_origin(kind) is dict:
+            inner = typing.get_args(kind)[1]
+            for name, entry in data[f.name].items():
+                for key, meta, k2 in _resolve(inner, entry):
+                    yield f"{f.name}.{name}.{key}", meta, k2
+            yield f.name, f.metadata, kind
         else:
             yield f.name, f.metadata, kind
 
@@ -79,7 +89,7 @@ _DELETE = object()
 def _cases():
     for cls, path in FILES:
         data = tomllib.loads(path.read_text())
-        for key, meta, kind in _resolve(cls):
+        for key, meta, kind in _resolve(cls, data):
             lo, hi = meta.get("min"), meta.get("max")
             base = data
             for p in key.split("."):
@@ -143,3 +153,20 @@ def test_sitl_refuses_a_bad_airframe_with_exit_2(tmp_path):
                        text=True, timeout=60)
     assert r.returncode == 2, r.stderr
     assert "mass_kg" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+
+@pytest.mark.parametrize("key, value", [("sensing.profiles.paper.noise_scale", -2.0),
+                                        ("sensing.profiles.mocap-120hz-10ms.latency_s", 0.003),
+                                        ("sensing.profile", "no-such")])
+def test_sitl_refuses_a_bad_sensing_profile_with_exit_2(tmp_path, key, value):
+    data = tomllib.loads(DEFAULT_SIM.read_text())
+    _set(data, key, value)
+    bad = tmp_path / "sim.toml"
+    bad.write_text(_toml_text(data))
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "start", "--sim-params", str(bad),
+                        "--no-zenoh", "--duration", "0.1"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0] and "Traceback" not in r.stderr, r.stderr
