@@ -80,6 +80,17 @@ class Rule:
     in_steps: bool = False
 
 
+def nmpc_rule(fallback_after: int, fallback_recover: int) -> Rule:
+    """NMPC_FAILED: the hover fallback after ``fallback_after`` bad NMPC steps in a row
+    (failed or over its period), back after ``fallback_recover`` good ones (the
+    cascade's CASC_FB_AFTER, CASC_FB_RECOVER)."""
+    if int(fallback_after) < 1 or int(fallback_recover) < 1:
+        raise ValueError("the fallback's step counts must be >= 1, got "
+                         f"{fallback_after!r}, {fallback_recover!r}")
+    return Rule(Condition.NMPC_FAILED, Action.FALLBACK, enter_after=int(fallback_after),
+                leave_after=int(fallback_recover), in_steps=True)
+
+
 def policy(*, nav_dll_act: int, com_fail_act_t: float, fallback_after: int = 1,
            fallback_recover: int = 1) -> dict[Condition, Rule]:
     """The rules, from the parameters (commander: NAV_DLL_ACT, COM_FAIL_ACT_T; cascade:
@@ -97,9 +108,7 @@ def policy(*, nav_dll_act: int, com_fail_act_t: float, fallback_after: int = 1,
         Condition.OFFBOARD_LOST: Rule(Condition.OFFBOARD_LOST, Action.HOLD,
                                       clear_on_recovery=False),
         Condition.SIM_LOST: Rule(Condition.SIM_LOST, Action.STOP),
-        Condition.NMPC_FAILED: Rule(Condition.NMPC_FAILED, Action.FALLBACK,
-                                    enter_after=int(fallback_after),
-                                    leave_after=int(fallback_recover), in_steps=True),
+        Condition.NMPC_FAILED: nmpc_rule(fallback_after, fallback_recover),
     }
 
 

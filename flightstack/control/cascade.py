@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from flightstack.failsafe import Action, Condition, FailsafeState, Vehicle, nmpc_rule
 from flightstack.params import FlightParams
 from flightstack.trajectory import window
 from protocols.rotation import quat_to_rot
@@ -34,6 +35,8 @@ from .rate_mrac import RateMrac
 from .thrust_mrac import ThrustMrac
 from .types import Measurement
 
+#: The NMPC rule needs no vehicle state (it applies in the air and on the ground alike).
+_FLYING = Vehicle(armed=True, flying=True)
 STATUS_FALLBACK = 4  # ControlStatus.nmpc_status while the hover fallback flies
 SEVERITY_CRITICAL, SEVERITY_INFO = 2, 6  # MAV_SEVERITY of the events
 
@@ -95,8 +98,10 @@ class NmpcOuterLoop(ControllerBase):
         self._x_pred = None
         self._nmpc_status = 0
         self._nmpc_solve_s = float("nan")
-        self._bad_streak = 0
-        self._good_streak = 0
+        c = self.params.cascade
+        # the failsafe policy's NMPC rule (flightstack/failsafe.py), counted in NMPC steps
+        self._failsafe = FailsafeState({Condition.NMPC_FAILED: nmpc_rule(
+            c.fallback_after, c.fallback_recover)})
         self.fallback_active = False
         self.fallbacks = 0  # times the hover fallback took over since the last reset
         self._events: list[tuple[int, str]] = []
@@ -195,21 +200,17 @@ class NmpcOuterLoop(ControllerBase):
             self._next = (t_next, self.trajectory, ref)
 
     def _watch_nmpc(self, status: int, solve_s: float) -> None:
-        c = self.params.cascade
         late = solve_s > self.inner_dt * self.nmpc_every
-        if status != 0 or late:
-            self._bad_streak += 1
-            self._good_streak = 0
-        else:
-            self._good_streak += 1
-            self._bad_streak = 0
-        if not self.fallback_active and self._bad_streak >= c.fallback_after:
+        bad = status != 0 or late
+        d = self._failsafe.step(self._k_last_nmpc, Condition.NMPC_FAILED, bad, _FLYING)
+        if d.action is Action.FALLBACK:
             self.fallback_active = True
             self.fallbacks += 1
             why = f"status {status}" if status != 0 else f"{1e3 * solve_s:.1f} ms solve"
-            self._events.append((SEVERITY_CRITICAL, f"NMPC failing ({why}, {self._bad_streak} "
+            self._events.append((SEVERITY_CRITICAL, f"NMPC failing ({why}, "
+                                                    f"{self.params.cascade.fallback_after} "
                                                     "steps): hover fallback"))
-        elif self.fallback_active and self._good_streak >= c.fallback_recover:
+        elif self.fallback_active and not d.active:
             self.fallback_active = False
             self._events.append((SEVERITY_INFO, "NMPC recovered: back to NMPC"))
 
