@@ -59,7 +59,7 @@ import numpy as np
 
 from protocols import frames
 from protocols import mavlink as mav
-from protocols.mavlink_enums import MavMissionResult, MavSeverity
+from protocols.mavlink_enums import MavCmd, MavMissionResult, MavSeverity
 
 from ..commander_api import (
     MISSION_COMMANDS,
@@ -191,7 +191,7 @@ class MissionManager:
                 return None, R.INVALID_PARAM6_Y, f"longitude {lon:g}"
             home = self.vehicle.home
             e, n, _ = frames.geodetic_to_local(lat, lon, home.alt_m, home).tolist()
-        if cmd == M.MAV_CMD_NAV_LAND:
+        if cmd == MavCmd.NAV_LAND:
             up = math.nan  # lands where it is, over the point
         else:
             up = self._height_W(w)

@@ -44,7 +44,7 @@ from collections.abc import Callable
 
 from protocols import frames
 from protocols import mavlink as mav
-from protocols.mavlink_enums import MavModeFlag, MavResult
+from protocols.mavlink_enums import MavLandedState, MavModeFlag, MavResult, MavState
 
 from ..commander_api import CommandResult
 from ..param_store import ParamStore
@@ -356,7 +356,7 @@ class Streams:
 
     def heartbeat(self):
         snap = self.vehicle.snapshot()
-        base, custom, status = 0, 0, M.MAV_STATE_STANDBY
+        base, custom, status = 0, 0, MavState.STANDBY
         if snap is not None:
             base, custom, status = snap.base_mode, snap.custom_mode, snap.system_status
             if snap.armed:
@@ -461,7 +461,7 @@ class Streams:
 
     def extended_sys_state(self):
         snap = self.vehicle.snapshot()
-        landed = M.MAV_LANDED_STATE_UNDEFINED if snap is None else int(snap.landed_state)
+        landed = MavLandedState.UNDEFINED if snap is None else int(snap.landed_state)
         return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_MC, landed)
 
     def odometry(self):
