@@ -352,6 +352,54 @@ def test_lost_items_are_requested_again_then_the_upload_is_cancelled(rig, monkey
     assert_stored(c, good[:2])
 
 
+def test_the_mission_manager_alone():
+    """The mission protocol without sockets or a thread: messages in, the answers an Outbox
+    records out; the item converted here, judged by the real commander."""
+    from flightstack.mavlink.base import LinkState
+    from flightstack.mavlink.link import COUNTERS
+    from flightstack.mavlink.vehicle import VehicleView
+
+    class Out:
+        def __init__(self):
+            self.sent, self.texts = [], []
+
+        def send(self, link, msg):
+            self.sent.append(msg)
+
+        def send_all(self, make):
+            if (msg := make()) is not None:
+                self.sent.append(msg)
+
+        def statustext(self, text, severity=6, *, now=None):
+            self.texts.append(text)
+
+    cmdr = SpyCommander()
+    counters = dict.fromkeys(COUNTERS, 0)
+    out, superseded = Out(), []
+    mm = mission_manager.MissionManager(cmdr, VehicleView(cmdr, lambda: None, HOME, counters),
+                                        out, counters, lambda: superseded.append(True))
+    link = LinkState("gcs", 0, ("127.0.0.1", 9), {})
+    good = five_items()
+    mm.on_count(link, M.MAVLink_mission_count_message(1, 1, len(good), 0))
+    for it in good:
+        assert out.sent[-1].get_type() == "MISSION_REQUEST_INT" and out.sent[-1].seq == it["seq"]
+        mm.on_item(link, M.MAVLink_mission_item_int_message(1, 1, **it, mission_type=0))
+    assert out.sent[-1].get_type() == "MISSION_ACK" and out.sent[-1].type == 0
+    assert [i.command for i in cmdr.given[-1]] == [22, 178, 18, 16, 21] and superseded
+    # refused by the commander (its limit), answered as it said
+    high = [good[0], item(1, M.MAV_CMD_NAV_WAYPOINT, x=good[3]["x"], y=good[3]["y"], z=5000.0)]
+    mm.on_count(link, M.MAVLink_mission_count_message(1, 1, 2, 0))
+    for it in high:
+        mm.on_item(link, M.MAVLink_mission_item_int_message(1, 1, **it, mission_type=0))
+    assert out.sent[-1].type == M.MAV_MISSION_INVALID_PARAM7
+    assert out.texts[-1] == "Mission item 1 refused: altitude 5000 m above home"
+    assert len(mm.items) == len(good) and counters["handler_errors"] == 0
+    # refused here: what cannot be converted
+    local = mission_manager.WireItem.of(M.MAVLink_mission_item_int_message(
+        1, 1, **item(0, M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_LOCAL_NED, z=2.0), mission_type=0))
+    assert mm.judge(local)[1:] == (M.MAV_MISSION_UNSUPPORTED_FRAME, "frame 1 is not supported")
+
+
 def test_mission_start_and_set_current_on_the_ground(rig):
     c = rig.gcs
     ack = _command(c, M.MAV_CMD_MISSION_START)
