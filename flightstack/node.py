@@ -2,12 +2,15 @@
 
 It connects to the simulator's HIL server (retrying until it is there) and
 runs the controller on the simulator's sample timestamps, never the wall
-clock: each ODOMETRY (the sample's trigger) triggers one controller
-step, answered at once by HIL_ACTUATOR_CONTROLS with the same ``time_usec``.
-HIL_SENSOR (IMU) and HIL_STATE_QUATERNION (ground truth) are CRC-checked
-and kept raw, not used for control. Time going backwards (a simulator reset) resets the
-controller. The cascade's status record is published on zenoh
-(``quad/<sysid>/control/status``) every sample, with a sequence number.
+clock: each HIL_SENSOR (the IMU, every sample) triggers one controller step,
+answered at once by HIL_ACTUATOR_CONTROLS with the same ``time_usec``. The
+step's measurement is the newest pose delivered (ODOMETRY: position, attitude,
+velocity, held until the next; at the sensing profile's rate and latency, stamped
+with the time it was taken) and the gyro of the sample. HIL_STATE_QUATERNION
+(ground truth) is CRC-checked and kept raw, not used for control. Time going
+backwards (a simulator reset) resets the controller. The cascade's status record
+is published on zenoh (``quad/<sysid>/control/status``) every sample, with a
+sequence number.
 
 When the simulator link is lost the flight stack stops commanding and says so.
 Flying a scenario on its own it then exits (exit code 3); as a vehicle for
@@ -42,6 +45,9 @@ log = logging.getLogger("flightstack")
 EXIT_SIM_LOST = 3
 LANDED_ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
 AUTOPILOT_COMPONENT = 1
+_HIL_SENSOR = mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+_ODOMETRY = mav.mavlink.MAVLINK_MSG_ID_ODOMETRY
+_ACTUATORS = mav.mavlink.MAVLink_hil_actuator_controls_message
 SPIN_S = 1e-3  # longest poll for the next sample (protocols.wait)
 
 
@@ -73,6 +79,7 @@ class NodeStats:
     nmpc_deadline_misses: int = 0  # NMPC solves longer than 1 / nmpc_rate (10 ms)
     nmpc_solve_s_max: float = 0.0
     bad_messages: int = 0
+    no_pose_samples: int = 0  # IMU samples before any pose: answered with rotors off
     resets: int = 0
     step_s_max: float = 0.0
     step_s_total: float = 0.0  # controller steps
@@ -172,18 +179,19 @@ class FlightNode:
         self.nmpc_period_s = 1.0 / params.cascade.nmpc_rate_hz
         self.stats = NodeStats()
         self.stop = threading.Event()
-        # The controller needs only ODOMETRY; the IMU and the ground truth are checked
-        # and kept raw (unpacking them would cost ~50 us a sample on the critical path).
+        # The ground truth is checked and kept raw (it is not used for control, and
+        # unpacking it would cost time on the critical path).
         self.link = self._new_link()
         self._last_t = -1.0
+        self._pose: mav.Odometry | None = None  # the newest ODOMETRY delivered
         self._t_rx = 0.0  # when the bytes of the sample being handled arrived
         self._status_seq = 0
         self._pub = None
 
     def _new_link(self) -> mav.Link:
-        # ODOMETRY and HIL_ACTUATOR_CONTROLS by the fast wire layouts (protocols.mavlink).
-        lazy = frozenset({mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
-                          mav.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+        # ODOMETRY, HIL_SENSOR and HIL_ACTUATOR_CONTROLS by the fast wire layouts
+        # (protocols.mavlink).
+        lazy = frozenset({mav.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
         return mav.Link(self.sysid, AUTOPILOT_COMPONENT, lazy_ids=lazy,
                         fast_ids=mav.FAST_IDS_HIL - lazy)
 
@@ -212,6 +220,7 @@ class FlightNode:
         """Forget the lost simulator: a fresh framer, the vehicle disarmed and told."""
         self.link = self._new_link()
         self._last_t = -1.0
+        self._pose = None
         self.controller.reset()
         self.controller.prepare(0.0)
         if self.commander is not None:
@@ -220,14 +229,22 @@ class FlightNode:
             self.commander.report(2, "Simulator link lost: stopped commanding, disarmed; "
                                      "waiting for the simulator")
 
-    def _on_odometry(self, m, conn: socket.socket) -> None:
+    def _on_odometry(self, m) -> None:
+        """Hold the pose delivered (the next IMU sample's step uses it)."""
         try:
-            od = mav.decode_odometry(m)
+            self._pose = mav.decode_odometry(m)
         except mav.HilDecodeError as exc:
             self.stats.bad_messages += 1
             log.warning("bad odometry ignored: %s", exc)
+
+    def _on_sample(self, m, conn: socket.socket) -> None:
+        try:
+            time_usec, gyro_B = mav.decode_hil_gyro(m)
+        except mav.HilDecodeError as exc:
+            self.stats.bad_messages += 1
+            log.warning("bad IMU sample ignored: %s", exc)
             return
-        t = od.time_usec * 1e-6
+        t = time_usec * 1e-6
         if t < self._last_t:
             log.info("simulator time went back (%.3f -> %.3f s): controller reset",
                      self._last_t, t)
@@ -235,7 +252,15 @@ class FlightNode:
             self.controller.prepare(t)
             self.stats.resets += 1
         self._last_t = t
-        meas = Measurement(t, od.p_W, od.q_WB, od.v_W, od.omega_B)
+        od = self._pose
+        if od is None:  # no pose yet (the simulator sends one first): rotors off
+            if not self.stats.no_pose_samples:
+                log.warning("IMU sample at t=%.3f s before any pose: rotors off", t)
+            self.stats.no_pose_samples += 1
+            conn.sendall(self.link.encode(
+                mav.hil_actuator_controls(time_usec, np.zeros(4), False, lockstep=True)))
+            return
+        meas = Measurement(t, od.p_W, od.q_WB, od.v_W, gyro_B)
         t0 = time.perf_counter()
         armed = self.armed
         if self.commander is not None:
@@ -260,8 +285,8 @@ class FlightNode:
         # as computed, packed from floats; other controllers give their record).
         u_N = self.controller.command(meas)
         dt = time.perf_counter() - t0
-        reply = self.link.encode(
-            mav.hil_actuator_controls(od.time_usec, u_N / self.f_max, armed, lockstep=True))
+        reply = self.link.encode_args(_ACTUATORS, mav.hil_actuator_controls_args(
+            time_usec, u_N / self.f_max, armed, lockstep=True))
         conn.sendall(reply)
         t_sent = time.perf_counter()
         self.stats.answer_s += t_sent - self._t_rx
@@ -271,7 +296,7 @@ class FlightNode:
             self.stats.fallback_events += 1
             if self.commander is not None:
                 self.commander.report(severity, text)
-        self._latest = TelemetrySample(t, od.p_W, od.q_WB, od.v_W, od.omega_B, st.p_ref_W,
+        self._latest = TelemetrySample(t, od.p_W, od.q_WB, od.v_W, gyro_B, st.p_ref_W,
                                        st.v_ref_W, u_N if armed else np.zeros(4))
         self.stats.samples += 1
         self.stats.step_s_max = max(self.stats.step_s_max, dt)
@@ -293,7 +318,7 @@ class FlightNode:
             self.stats.status_published += 1
         # the next sample's preparation (the NMPC's), while the simulator steps
         t_p = time.perf_counter()
-        self.controller.prepare_next((od.time_usec + self._period_us) * 1e-6)
+        self.controller.prepare_next((time_usec + self._period_us) * 1e-6)
         self.stats.prepare_s += time.perf_counter() - t_p
         self.stats.post_s += time.perf_counter() - t_sent
 
@@ -313,11 +338,13 @@ class FlightNode:
             t_busy = self._t_rx = time.perf_counter()
             for m in self.link.feed(data):
                 mid = m.get_msgId()
-                if mid == mav.mavlink.MAVLINK_MSG_ID_ODOMETRY:
+                if mid == _HIL_SENSOR:
                     try:
-                        self._on_odometry(m, conn)
+                        self._on_sample(m, conn)
                     except OSError:
                         return "lost"
+                elif mid == _ODOMETRY:
+                    self._on_odometry(m)
             self.stats.busy_s += time.perf_counter() - t_busy
         return "stopped"
 

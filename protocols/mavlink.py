@@ -144,6 +144,12 @@ _S = 0.7071067811865476  # sqrt(1/2)
 
 def _floats(v, n: int, name: str) -> list[float]:
     """``n`` finite floats (float32 range) of a vector, as a list; ValueError otherwise."""
+    if type(v) is list and len(v) == n:  # the 500 Hz path: a list of floats, as it is
+        for x in v:
+            if type(x) is not float or not -1e30 < x < 1e30:
+                break
+        else:
+            return v
     try:
         tv = type(v)
         vals = v.reshape(-1).tolist() if tv is np.ndarray else (
@@ -188,9 +194,15 @@ def _rot(q: list[float], v: list[float]) -> list[float]:
 
 
 def _rot_t(q: list[float], v: list[float]) -> list[float]:
-    """R(q)^T v for a unit quaternion q."""
+    """R(q)^T v for a unit quaternion q: :func:`_rot` of the conjugate written out (only
+    signs moved, so the same floats)."""
     w, x, y, z = q
-    return _rot([w, -x, -y, -z], v)
+    a, b, c = v
+    return [
+        (1 - 2 * (y * y + z * z)) * a + 2 * (x * y + w * z) * b + 2 * (x * z - w * y) * c,
+        2 * (x * y - w * z) * a + (1 - 2 * (x * x + z * z)) * b + 2 * (y * z + w * x) * c,
+        2 * (x * z + w * y) * a + 2 * (y * z - w * x) * b + (1 - 2 * (x * x + y * y)) * c,
+    ]
 
 
 def _enu_ned(v: list[float]) -> list[float]:  # its own inverse
@@ -307,6 +319,29 @@ def decode_hil_sensor(msg) -> HilSensor:
         if not 0.0 < p < 2000.0:
             raise HilDecodeError(f"abs_pressure {p} hPa is implausible")
     return HilSensor(int(msg.time_usec), _arr(acc), _arr(gyr), mag, p, alt, temp, fu)
+
+
+def decode_hil_gyro(msg) -> tuple[int, np.ndarray]:
+    """HIL_SENSOR -> (time_usec, gyro_B FLU rad/s): the flight stack's trigger, 500 times
+    a second, so a straight-line path for the usual plausible sample; anything else
+    goes through :func:`decode_hil_sensor`'s checks, which raise the errors (and a
+    HIL_SENSOR without the gyro is refused)."""
+    try:
+        if (msg.get_msgId() == _ID_HIL_SENSOR
+                and msg.fields_updated & HIL_SENSOR_GYRO == HIL_SENSOR_GYRO):
+            x, y, z = msg.xgyro, msg.ygyro, msg.zgyro
+            W = MAX_RATE_RAD_S
+            if -W <= x <= W and -W <= y <= W and -W <= z <= W:
+                return int(msg.time_usec), _arr((x, -y, -z))  # FRD -> FLU, as _flu_frd
+    except (TypeError, ValueError, AttributeError):
+        pass  # not a plausible HIL_SENSOR: the checks say what is wrong
+    s = decode_hil_sensor(msg)
+    if s.fields_updated & HIL_SENSOR_GYRO != HIL_SENSOR_GYRO:
+        raise HilDecodeError(f"HIL_SENSOR without the gyro (fields_updated {s.fields_updated})")
+    return s.time_usec, s.gyro_B
+
+
+_ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 
 
 # --- ODOMETRY -----------------------------------------------------------------------------
@@ -502,12 +537,19 @@ _ZEROS12 = [0.0] * 12
 
 def hil_actuator_controls(time_usec: int, u01, armed: bool, lockstep: bool = True):
     """``HIL_ACTUATOR_CONTROLS``: rotor thrusts in [0, 1] of f_max (clipped), 0 if disarmed."""
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        *hil_actuator_controls_args(time_usec, u01, armed, lockstep))
+
+
+def hil_actuator_controls_args(time_usec: int, u01, armed: bool, lockstep: bool = True):
+    """:func:`hil_actuator_controls`'s fields in its constructor's order (for
+    ``Link.encode_args``: the flight stack's answer, 500 times a second)."""
     t = _time(time_usec)
     u = _floats(u01, 4, "u01")
     u = [min(1.0, max(0.0, x)) for x in u] if armed else [0.0] * 4
     mode = HIL_MODE_BASE | (HIL_MODE_ARMED if armed else 0)
     flags = HIL_FLAG_LOCKSTEP if lockstep else 0
-    return mavlink.MAVLink_hil_actuator_controls_message(t, u + _ZEROS12, mode, flags)
+    return (t, u + _ZEROS12, mode, flags)
 
 
 def decode_actuators(msg) -> tuple[int, np.ndarray, bool]:

@@ -94,7 +94,7 @@ def _start(args) -> int:
     logging.basicConfig(level=logging.INFO, format="sitl: %(message)s")
     try:
         af = load_airframe(args.airframe)
-        sp = load_sim_params(args.sim_params)
+        sp = load_sim_params(args.sim_params, args.sensing, key="--sensing")
     except ConfigError as exc:
         fail("sitl start", str(exc))
     if args.model:
@@ -129,6 +129,9 @@ def _start(args) -> int:
     server = SimServer(af, sp, sc, sysid=ports.sysid, hil_port=args.hil_port or ports.hil,
                        lockstep=not args.no_lockstep, speed=args.speed, duration_s=duration,
                        zenoh_config=zcfg, hil_bind=args.hil_bind)
+    pr = sp.sensing_profile
+    logging.info("sensing profile %s: noise x%g, pose %g Hz, latency %g ms", sp.sensing_name,
+                 pr.noise_scale, pr.pose_rate_hz, 1e3 * pr.latency_s)
     try:
         return run_until_signalled(server, args.stats_json)
     except OSError as exc:
@@ -143,6 +146,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="instance: HIL port 4560+I, system id 1+I")
     st.add_argument("--airframe", default=None, help="airframe TOML (default: X650)")
     st.add_argument("--sim-params", default=None, help="simulator TOML (default: shipped)")
+    st.add_argument("--sensing", default=None, metavar="PROFILE",
+                    help="sensing profile of the simulator TOML's [sensing.profiles] "
+                         "(default: its sensing.profile, mocap)")
     st.add_argument("--scenario", choices=("static", "dynamic", "idle"), default="static")
     st.add_argument("--payload-mass", type=positive_float, default=None, metavar="KG")
     st.add_argument("--drop-height", type=nonnegative_float, default=None, metavar="M")

@@ -1,12 +1,15 @@
 """The simulator process: MAVLink 2 HIL server on TCP, zenoh for truth and control.
 
 As PX4 SITL: the simulator listens on TCP 127.0.0.1:4560+I and the flight
-stack connects. Every sample (500 Hz) the simulator sends, stamped with the
-sim ``time_usec``: ODOMETRY (the noisy motion-capture state the controller
-uses, which is also the flight stack's trigger), then HIL_SENSOR (IMU) and
-HIL_STATE_QUATERNION (ground truth), which the flight stack only keeps: sent
-after the trigger, their encoding overlaps with the flight stack's step. It
-receives HIL_ACTUATOR_CONTROLS.
+stack connects. Every sample (500 Hz) the simulator sends, in one write: the
+ODOMETRY the pose feed delivers at this sample, if any (the noisy motion-capture
+pose, stamped with the time its frame was *taken*: every sample, at once, in the
+default ``mocap`` profile; at the feed's rate and latency otherwise,
+sitl/sensing.py), then HIL_SENSOR (the IMU, stamped with the sample's
+``time_usec``), which triggers the flight stack's step. HIL_STATE_QUATERNION
+(ground truth, kept but not used by the flight stack) follows in a second write,
+so its encoding overlaps with the flight stack's step. It receives
+HIL_ACTUATOR_CONTROLS.
 
 * Lockstep (default): physics advances past a sample only once the actuator
   message answering that sample (same ``time_usec``) has arrived, so a run is
@@ -131,6 +134,8 @@ class SimServer:
         self._truth_seq = 0
         self._pub = None
         self._pending: tuple | None = None  # (k, time_usec, trigger bytes, sensor sample)
+        self._pose_bytes: bytes | None = None  # the newest ODOMETRY delivered (reconnects)
+        self._pose_sent = False  # the newest ODOMETRY went out on this connection
 
     # -- zenoh ------------------------------------------------------------
     @staticmethod
@@ -212,6 +217,7 @@ class SimServer:
                 self.scenario = sc
                 self.sim = Simulation(self.airframe, self.params, sc)
                 self._u_N = self.sim.truth().u_rotor
+                self._pose_bytes = None
             reply = msgs.ResetReply(True, "", 0.0)
             self.stats.event({"event": "reset", "scenario": sc.kind, "seed": sc.seed})
         except (msgs.DecodeError, ValueError) as exc:
@@ -235,26 +241,31 @@ class SimServer:
 
     # -- HIL --------------------------------------------------------------
     def _sample_bytes(self):
-        """ODOMETRY of the current sample (the flight stack's trigger): (time_usec, bytes,
-        the sensor sample for :meth:`_after_bytes`)."""
+        """The current sample's first write: the ODOMETRY the pose feed delivers now (if
+        any, stamped with the time its frame was taken) and HIL_SENSOR (the IMU, the
+        flight stack's trigger). Returns (time_usec, bytes, the sensor sample for
+        :meth:`_after_bytes`, whether an ODOMETRY is in the bytes)."""
         t_usec = round(self.sim.t * 1e6)
-        s = self.sim.sample_lists()  # (p_W, q_WB, v_W, omega_B, accel_B), float lists
-        return t_usec, self._link.encode_args(_ODOMETRY, mav.odometry_args(t_usec, *s[:4])), s
-
-    def _after_bytes(self, t_usec: int, s) -> tuple[bytes, tuple]:
-        """HIL_SENSOR (the IMU) and HIL_STATE_QUATERNION (ground truth) of the current
-        sample, and the truth they came from (for :meth:`_publish_truth`). They go out
-        after the ODOMETRY: the flight stack only keeps them, so building them overlaps
-        with the flight stack's step instead of delaying it."""
-        tr = self.sim.truth_lists()
-        x = tr[1]
+        # (p_W, q_WB, v_W, omega_B, accel_B) now, float lists; the frame delivered now
+        s, frame = self.sim.sense_lists()
         link = self._link
         p, q, _, w, a = s
-        return b"".join((
-            link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, a, w, q, p[2])),
-            link.encode_args(_HIL_STATE, mav.hil_state_quaternion_args(
-                t_usec, x[0:3], x[3:7], x[7:10], x[10:13])),
-        )), tr
+        imu = link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, a, w, q, p[2]))
+        if frame is None:
+            return t_usec, imu, s, False
+        t_taken, f = frame
+        pose = link.encode_args(_ODOMETRY, mav.odometry_args(round(t_taken * 1e6), *f[:4]))
+        self._pose_bytes = pose
+        return t_usec, pose + imu, s, True
+
+    def _after_bytes(self, t_usec: int, s) -> tuple[bytes, tuple]:
+        """HIL_STATE_QUATERNION (ground truth) of the current sample, and the truth it
+        came from (for :meth:`_publish_truth`). It goes out after the trigger: the flight
+        stack only keeps it, so building it overlaps with the flight stack's step."""
+        tr = self.sim.truth_lists()
+        x = tr[1]
+        return self._link.encode_args(_HIL_STATE, mav.hil_state_quaternion_args(
+            t_usec, x[0:3], x[3:7], x[7:10], x[10:13])), tr
 
     def _take_commands(self, messages, t_usec: int) -> bool:
         """Apply actuator messages; True when one answers sample t_usec."""
@@ -292,6 +303,7 @@ class SimServer:
         sim0 = self.sim.t
         paced = math.isfinite(self.speed)
         end_k = round(self.duration_s / self.sim.dt)
+        self._pose_sent = False  # a new connection: it has no pose yet
         while not self.stop.is_set():
             if self.sim.k >= end_k:
                 return "duration reached"
@@ -299,12 +311,17 @@ class SimServer:
                 if self._pending is not None and self._pending[0] == self.sim.k:
                     # Not answered before a disconnect: the same sample again (the
                     # measurement of t_k is drawn once, so reconnecting changes nothing).
-                    _, t_usec, data, s = self._pending
+                    _, t_usec, data, s, has_pose = self._pending
                     fresh = False
                 else:
-                    t_usec, data, s = self._sample_bytes()
-                    self._pending = (self.sim.k, t_usec, data, s)
+                    t_usec, data, s, has_pose = self._sample_bytes()
+                    self._pending = (self.sim.k, t_usec, data, s, has_pose)
                     fresh = True
+                if not (has_pose or self._pose_sent) and self._pose_bytes is not None:
+                    # A flight stack that connected between two frames gets the newest
+                    # frame the feed has delivered, as a mocap stream's new client does.
+                    data = self._pose_bytes + data
+                self._pose_sent = True
             t_send = perf()
             if t_reply is not None:
                 self.stats.compute_s += t_send - t_reply

@@ -67,6 +67,33 @@ def test_hil_sensor_imu_only_and_isa_reference_points():
     assert mav.isa_temperature_c(0.0) == pytest.approx(15.0)
 
 
+def test_decode_hil_gyro_is_decode_hil_sensor_s_gyro_and_refuses_what_it_refuses():
+    """The flight stack's trigger: the sample's time and gyro, on the fast wire layout
+    and pymavlink's alike, bit for bit the full decoder's (and ODOMETRY's rates of the
+    same gyro: the measurement's omega did not change when the trigger did)."""
+    fast = mav.Link(255, 190, fast_ids=mav.FAST_IDS_HIL)
+    for i in range(50):
+        gyr = np.random.default_rng(i).standard_normal(3)
+        msg = mav.hil_sensor(2000 * i, [0.1, 0.2, 9.8], gyr, _q(i), 1.0 + i)
+        for m in (_through(msg), fast.feed(mav.Link(1, 1).encode(msg))[0]):
+            t, w = mav.decode_hil_gyro(m)
+            assert t == 2000 * i and type(w) is np.ndarray
+            assert w.tolist() == mav.decode_hil_sensor(m).gyro_B.tolist()
+        od = _through(mav.odometry(1, [0, 0, 1], _q(i), [0, 0, 0], gyr))
+        assert mav.decode_odometry(od).omega_B.tolist() == w.tolist()
+    no_gyro = mav.hil_sensor(1, [0, 0, 9.8], [0, 0, 0])
+    no_gyro.fields_updated = mav.HIL_SENSOR_ACCEL
+    with pytest.raises(mav.HilDecodeError, match="without the gyro"):
+        mav.decode_hil_gyro(_through(no_gyro))
+    for bad in (math.nan, 1e3):
+        m = mav.hil_sensor(1, [0, 0, 9.8], [0, 0, 0])
+        m.ygyro = bad
+        with pytest.raises(mav.HilDecodeError, match="gyro"):
+            mav.decode_hil_gyro(_through(m))
+    with pytest.raises(mav.HilDecodeError):
+        mav.decode_hil_gyro(_through(_odom_msg()))
+
+
 def test_mag_at_identity_is_the_earth_field_in_flu():
     s = mav.decode_hil_sensor(_through(mav.hil_sensor(1, [0, 0, 9.8], [0, 0, 0],
                                                       [1, 0, 0, 0], 0.0)))

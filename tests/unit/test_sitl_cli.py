@@ -66,3 +66,15 @@ def test_flightstack_params_lists_and_validates(tmp_path):
     r = subprocess.run([sys.executable, "-m", "flightstack.cli", "params", "--params", str(bad)],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "nmpc.nodes" in r.stderr
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["start", "--sensing", "no-such"], "--sensing: 'no-such' is not a sensing profile"),
+    (["start", "--sensing", ""], "--sensing: '' is not a sensing profile"),
+])
+def test_sitl_start_refuses_an_unknown_sensing_profile_with_one_line(argv, words):
+    r = _run(*argv, "--no-zenoh", "--duration", "0.1")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "mocap" in lines[0], r.stderr
+    assert r.stdout == ""
