@@ -2,11 +2,14 @@
 
 python -m bench.closed_loop --controller dca --scenario static|dynamic
     [--mass KG --height M | --no-payload] [--seed N] [--duration S]
-    [--model paper|rigid] --json PATH
+    [--model paper|rigid] [--sensing PROFILE] --json PATH
 
 The same code the processes run: the controller gets each 500 Hz sensor
-sample (noisy odometry) and its rotor commands are held for the next 2 ms of
-physics (lockstep, no computational delay). Metrics on the true state
+sample as the flight stack does (sitl's Simulation.sense: the gyro of now and
+the newest pose the sensing profile's feed has delivered, sitl/sensing.py) and
+its rotor commands are held for the next 2 ms of physics (lockstep, no
+computational delay). ``--sensing`` picks the profile (sitl/sim.toml
+[sensing]; default: the file's, mocap). Metrics on the true state
 against the reference (eqs. 26-27):
     MAE_v = mean_k ||v_k - v_ref,k||,  MAE_p = mean_k ||p_k - p_ref,k||
 over every sample of the run. ``failed``: NaN, position error over 5 m, or
@@ -29,11 +32,11 @@ from flightstack.trajectory import Circle, Hover
 from protocols.cli import Parser, nonnegative_float, positive_float
 from protocols.rotation import tilt_angle
 from sitl.airframe import load_airframe
-from sitl.config import load_sim_params
+from sitl.config import SimParams, load_sim_params
 from sitl.scenario import PayloadDrop, Scenario
 from sitl.sim import Simulation
 
-from .common import stats_ms, write_json
+from .common import check_sensing, stats_ms, write_json
 
 
 def trajectory_for(sc: Scenario):
@@ -55,9 +58,16 @@ def run(
     trace: bool = False,
     timings: bool = False,
     impact_point: tuple[float, float] | None = None,
+    sensing: str | None = None,
+    sim_params: SimParams | None = None,
+    measured: bool = False,
 ) -> dict:
+    """One run. ``sensing``: a profile of ``sim_params`` (default: the shipped
+    sitl/sim.toml; a profile made in code goes in with ``SimParams.with_sensing``);
+    None flies the file's choice. ``measured``: also return the state as the
+    controller got it (``measured``: rows [t, p_W, q_WB, v_W, omega_B])."""
     af = load_airframe()
-    sp = load_sim_params()
+    sp = (sim_params or load_sim_params()).with_sensing(sensing)
     if model is not None:
         sp = dataclasses.replace(sp, physics=dataclasses.replace(sp.physics, model=model))
     d = sp.scenario
@@ -78,13 +88,19 @@ def run(
 
     n_samples = round(sc.duration_s * sp.physics.sample_rate_hz)
     e_p, e_v, solve, inner = [], [], [], []
-    tr_rows = []
+    tr_rows, meas_rows = [], []
+    pose = None  # the newest pose frame delivered (every sample's in the mocap profile)
     failed, reason = False, ""
     status = None
     wall0 = time.perf_counter()
     for _ in range(n_samples):
-        s = sim.sample()
-        meas = Measurement(s.t, s.p_W, s.q_WB, s.v_W, s.omega_B)
+        s, frame = sim.sense()  # the IMU of now, the pose frame delivered now (or None)
+        if frame is not None:
+            pose = frame
+        meas = Measurement(s.t, pose.p_W, pose.q_WB, pose.v_W, s.omega_B)
+        if measured:
+            meas_rows.append(np.concatenate([[s.t], meas.p_W, meas.q_WB, meas.v_W,
+                                             meas.omega_B]))
         t0 = time.perf_counter()
         u, status = ctrl.step(meas)
         dt_step = time.perf_counter() - t0
@@ -118,6 +134,10 @@ def run(
         "controller": controller,
         "scenario": scenario,
         "model": sp.physics.model,
+        "sensing": sp.sensing_name,
+        "noise_scale": sp.sensing_profile.noise_scale,
+        "pose_rate_hz": sp.sensing_profile.pose_rate_hz,
+        "latency_s": sp.sensing_profile.latency_s,
         "mass_kg": drop.mass_kg if drop else 0.0,
         "height_m": drop.height_m if drop else 0.0,
         "seed": seed,
@@ -138,6 +158,8 @@ def run(
     }
     if trace:
         out["trace"] = np.array(tr_rows)
+    if measured:
+        out["measured"] = np.array(meas_rows)
     if timings:
         out["nmpc_solve_s"] = np.array(solve)
         out["inner_step_s"] = np.array(inner)
@@ -154,10 +176,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=positive_float, default=None)
     ap.add_argument("--model", choices=("paper", "rigid"), default=None)
+    ap.add_argument("--sensing", default=None, metavar="PROFILE",
+                    help="sensing profile of sitl/sim.toml [sensing] (default: mocap)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
+    check_sensing(ap, a.sensing)
     res = run(a.controller, a.scenario, a.mass, a.height, not a.no_payload, a.seed,
-              a.duration, a.model)
+              a.duration, a.model, sensing=a.sensing)
     json.dump(res, sys.stdout, indent=2)
     sys.stdout.write("\n")
     write_json(a.json, res)

@@ -29,6 +29,19 @@ def write_json(path: str | None, data: dict) -> None:
         p.write_text(json.dumps(data, indent=2) + "\n")
 
 
+def check_sensing(parser, name: str | None) -> None:
+    """Refuse an unknown ``--sensing`` (a profile of sitl/sim.toml) before anything
+    runs: one line naming the option, exit 2."""
+    if name is not None:
+        from protocols.schema import ConfigError
+        from sitl.config import load_sim_params
+
+        try:
+            load_sim_params(sensing=name, key="--sensing")
+        except ConfigError as exc:
+            parser.error(str(exc))
+
+
 def print_table(rows: list[tuple], header: tuple) -> None:
     cols = list(zip(header, *rows, strict=True))
     widths = [max(len(str(c)) for c in col) for col in cols]

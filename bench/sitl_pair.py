@@ -2,7 +2,7 @@
 
 python -m bench.sitl_pair --scenario static|dynamic [--mass KG --height M | --no-payload]
     [--controller dca] [--seed N] [--speed X|max] [--no-lockstep] [--duration S]
-    [--no-record] --json PATH
+    [--sensing PROFILE] [--no-record] --json PATH
 
 Both processes get free loopback ports (HIL TCP, zenoh). Truth and the
 controller's status are read from zenoh; MAE_v and MAE_p are computed on the
@@ -33,7 +33,7 @@ from protocols import messages as msgs
 from protocols import zenoh_link as zl
 from protocols.cli import Parser, nonnegative_float, positive_float
 
-from .common import print_table, write_json
+from .common import check_sensing, print_table, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -267,12 +267,18 @@ def profile(sim_stats: dict, fs_stats: dict) -> dict:
 
 def run_pair(scenario="static", mass=None, height=None, payload=True, controller="dca",
              seed=0, speed="max", lockstep=True, duration=10.0, timeout_s=600.0,
-             record=True) -> dict:
+             record=True, sensing=None, sim_file=None) -> dict:
     """Run the pair; with ``record`` (default) a zenoh recorder takes truth and status
     for the errors. Without it nothing observes the pair (the errors are None): a
-    subscriber to both streams costs the unpaced pair speed (decisions.md)."""
+    subscriber to both streams costs the unpaced pair speed (decisions.md).
+    ``sensing``: the simulator's sensing profile (None: the file's, mocap);
+    ``sim_file``: a simulator TOML file instead of the shipped one."""
     sitl_args = ["--scenario", scenario, "--seed", str(seed), "--speed", str(speed),
                  "--duration", str(duration)]
+    if sensing is not None:
+        sitl_args += ["--sensing", sensing]
+    if sim_file is not None:
+        sitl_args += ["--sim-params", str(sim_file)]
     if not lockstep:
         sitl_args.append("--no-lockstep")
     if not payload:
@@ -294,7 +300,7 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
             res = {"mae_v_cm_s": None, "mae_p_cm": None, "samples": 0}
         res.update({
             "scenario": scenario, "controller": controller, "seed": seed, "speed": speed,
-            "lockstep": lockstep,
+            "lockstep": lockstep, "sensing": sensing_name(sim_file, sensing),
             "mass_kg": mass, "height_m": height,
             "sim_s": sim_stats.get("sim_s"), "wall_s": sim_stats.get("wall_s"),
             "realtime_factor": sim_stats.get("realtime_factor"),
@@ -319,6 +325,13 @@ def run_pair(scenario="static", mass=None, height=None, payload=True, controller
     return res
 
 
+def sensing_name(sim_file=None, sensing: str | None = None) -> str:
+    """The profile the simulator flies: ``sensing``, or the file's choice."""
+    from sitl.config import load_sim_params
+
+    return sensing or load_sim_params(sim_file).sensing_name
+
+
 def main(argv=None) -> int:
     ap = Parser(prog="bench.sitl_pair", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", choices=("static", "dynamic"), default="static")
@@ -330,12 +343,16 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", default="max")
     ap.add_argument("--no-lockstep", action="store_true")
     ap.add_argument("--duration", type=positive_float, default=10.0)
+    ap.add_argument("--sensing", default=None, metavar="PROFILE",
+                    help="sensing profile of sitl/sim.toml [sensing] (default: mocap)")
     ap.add_argument("--no-record", action="store_true",
                     help="no zenoh recorder: the speed of the pair alone (no errors)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
+    check_sensing(ap, a.sensing)
     res = run_pair(a.scenario, a.mass, a.height, not a.no_payload, a.controller, a.seed,
-                   a.speed, not a.no_lockstep, a.duration, record=not a.no_record)
+                   a.speed, not a.no_lockstep, a.duration, record=not a.no_record,
+                   sensing=a.sensing)
     res.pop("_truth")
     json.dump(res, sys.stdout, indent=2)
     sys.stdout.write("\n")

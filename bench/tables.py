@@ -1,23 +1,25 @@
 """The paper's Tables I and II: the static and dynamic payload-impact grid.
 
 python -m bench.tables [--controllers dca,l1,nmrac] [--seeds N] [--jobs J]
-    [--duration S] --json PATH [--markdown PATH]
+    [--duration S] [--sensing PROFILE] --json PATH [--markdown PATH]
 
 For each controller, each m_P in {0.2, 0.5} kg and each h_P in {0.2, 0.5,
 0.8} m: the static case (hover, Table I, MAE_v in cm/s) and the dynamic case
 (circle r = 2 m at 1.5 m/s, Table II, MAE_p in cm), 10 s each by default,
 impact at 3 s at (0.2, 0.2) m, with sensor noise (bench.closed_loop.run's
-defaults, from sitl/sim.toml). Seeds 0..N-1. The runs are spread over
+defaults, from sitl/sim.toml), sensed as the profile --sensing says (sitl/sim.toml
+[sensing]; default: the file's, mocap). Seeds 0..N-1. The runs are spread over
 --jobs worker processes (forkserver).
 
 JSON: a list of rows, one per run (``aggregate`` false) with controller,
-scenario, mass_kg, height_m, seed, mae_v_cm_s, mae_p_cm, failed, fail_reason,
-... and ``paper`` (the paper's value for that controller and cell: dca = the
+scenario, mass_kg, height_m, seed, ``sensing`` (the profile's name) and its
+noise_scale, pose_rate_hz and latency_s, mae_v_cm_s, mae_p_cm, failed,
+fail_reason, ... and ``paper`` (the paper's value for that controller and cell: dca = the
 "this paper" column, l1 = L1, nmrac = NMRAC; the string "failed" where the
 paper reports a failure; null where it has none). With N > 1 also one row per
 cell (``aggregate`` true) with ``metric`` (the table's metric), ``mean`` and
 ``std`` (sample std, ddof = 1) over the seeds that did not fail, ``n`` (their
-count), ``n_failed`` and ``failed`` (every seed failed).
+count), ``n_failed`` and ``failed`` (every seed failed), and ``sensing`` too.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import numpy as np
 from flightstack.control.registry import CONTROLLERS
 from protocols.cli import Parser, positive_float
 
-from .common import machine, print_table, write_json
+from .common import check_sensing, machine, print_table, write_json
 
 SCENARIOS = ("static", "dynamic")
 MASSES_KG = (0.2, 0.5)
@@ -71,6 +73,7 @@ PAPER: dict[str, dict[str, dict[tuple[float, float], float | str]]] = {
 
 # fields of closed_loop.run's result kept in a row (the rest is timing detail)
 _KEEP = ("controller", "scenario", "mass_kg", "height_m", "seed", "duration_s", "model",
+         "sensing", "noise_scale", "pose_rate_hz", "latency_s",
          "mae_v_cm_s", "mae_p_cm", "rms_p_cm", "max_pos_err_cm", "failed", "fail_reason",
          "t_end_s", "k_t_final", "k_t_ideal", "wall_s")
 
@@ -87,9 +90,10 @@ def grid(controllers) -> list[tuple[str, str, float, float]]:
             for m in MASSES_KG for h in HEIGHTS_M]
 
 
-def tasks(controllers, seeds: int, duration_s: float | None = None) -> list[dict]:
+def tasks(controllers, seeds: int, duration_s: float | None = None,
+          sensing: str | None = None) -> list[dict]:
     return [{"controller": c, "scenario": s, "mass_kg": m, "height_m": h, "seed": k,
-             "duration_s": duration_s}
+             "duration_s": duration_s, "sensing": sensing}
             for (c, s, m, h) in grid(controllers) for k in range(seeds)]
 
 
@@ -109,7 +113,8 @@ def _run_cell(task: dict) -> dict:
     from .closed_loop import run
 
     res = run(task["controller"], task["scenario"], task["mass_kg"], task["height_m"],
-              payload=True, seed=task["seed"], duration_s=task["duration_s"])
+              payload=True, seed=task["seed"], duration_s=task["duration_s"],
+              sensing=task.get("sensing"))
     row = {k: _clean(res.get(k)) for k in _KEEP}
     row["aggregate"] = False
     row["paper"] = paper_value(task["controller"], task["scenario"], task["mass_kg"],
@@ -125,21 +130,23 @@ def _sort_key(row: dict):
 
 
 def aggregate(rows: list[dict]) -> list[dict]:
-    """One row per (controller, scenario, mass, height): mean/std of the cell's
-    metric over the seeds that did not fail (std with ddof = 1; 0 for one seed)."""
+    """One row per (controller, scenario, mass, height, sensing): mean/std of the
+    cell's metric over the seeds that did not fail (std with ddof = 1; 0 for one
+    seed)."""
     cells: dict[tuple, list[dict]] = {}
     for r in rows:
         if r.get("aggregate"):
             continue
-        key = (r["controller"], r["scenario"], r["mass_kg"], r["height_m"])
+        key = (r["controller"], r["scenario"], r["mass_kg"], r["height_m"], r.get("sensing"))
         cells.setdefault(key, []).append(r)
     out = []
-    for (c, s, m, h), rs in cells.items():
+    for (c, s, m, h, sensing), rs in cells.items():
         ok = [r for r in rs if not r["failed"]]
         metric = METRIC[s]
         vals = np.array([r[metric] for r in ok], dtype=float)
         row = {"controller": c, "scenario": s, "mass_kg": m, "height_m": h,
-               "aggregate": True, "seed": None, "seeds": sorted(r["seed"] for r in rs),
+               "sensing": sensing, "aggregate": True, "seed": None,
+               "seeds": sorted(r["seed"] for r in rs),
                "metric": metric, "n": len(ok), "n_failed": len(rs) - len(ok),
                "failed": not ok,
                "fail_reasons": sorted({r.get("fail_reason", "") for r in rs if r["failed"]}),
@@ -321,6 +328,13 @@ def _progress(i: int, n: int, r: dict) -> None:
     sys.stderr.flush()
 
 
+def sensing_text(sp) -> str:
+    """The profile a grid flew, in words."""
+    pr = sp.sensing_profile
+    return (f"{sp.sensing_name} (noise x{pr.noise_scale:g}, pose {pr.pose_rate_hz:g} Hz, "
+            f"latency {1e3 * pr.latency_s:g} ms)")
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     ap = Parser(prog="bench.tables", description=__doc__.splitlines()[0])
     ap.add_argument("--controllers", type=_controllers, default=DEFAULT_CONTROLLERS,
@@ -329,21 +343,26 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
     ap.add_argument("--duration", type=positive_float, default=None,
                     help="run length, s (default: the scenario's, 10 s)")
+    ap.add_argument("--sensing", default=None, metavar="PROFILE",
+                    help="sensing profile of sitl/sim.toml [sensing] (default: mocap)")
     ap.add_argument("--json", required=True)
     ap.add_argument("--markdown", default=None)
     ap.add_argument("--quiet", action="store_true", help="no per-run progress on stderr")
-    return ap.parse_args(argv)
+    a = ap.parse_args(argv)
+    check_sensing(ap, a.sensing)
+    return a
 
 
 def main(argv=None) -> int:
     a = parse_args(argv)
     from sitl.config import load_sim_params
 
-    t_imp = load_sim_params().scenario.impact_time_s
+    sp = load_sim_params(sensing=a.sensing)
+    t_imp = sp.scenario.impact_time_s
     if a.duration is not None and a.duration <= t_imp:
         sys.stderr.write(f"bench.tables: note: --duration {a.duration:g} s ends before the "
                          f"impact at {t_imp:g} s\n")
-    tl = tasks(a.controllers, a.seeds, a.duration)
+    tl = tasks(a.controllers, a.seeds, a.duration, sp.sensing_name)
     t0 = time.perf_counter()
     rows = run_grid(tl, a.jobs, None if a.quiet else _progress)
     wall = time.perf_counter() - t0
@@ -353,19 +372,20 @@ def main(argv=None) -> int:
     print_tables(rows, a.controllers)
     cpu = sum(r["wall_s"] or 0.0 for r in rows if not r.get("aggregate"))
     print(f"\ngrid: {len(tl)} runs ({len(a.controllers)} controllers x 12 cells x "
-          f"{a.seeds} seed(s)), wall time {wall:.1f} s on {a.jobs} job(s) "
-          f"(sum of per-run loop times {cpu:.1f} s)")
+          f"{a.seeds} seed(s)), sensing {sensing_text(sp)}, wall time {wall:.1f} s on "
+          f"{a.jobs} job(s) (sum of per-run loop times {cpu:.1f} s)")
     write_json(a.json, [{k: _clean(v) for k, v in r.items()} for r in rows])
     if a.markdown:
         from pathlib import Path
 
-        d = load_sim_params().scenario
+        d = sp.scenario
         mc = machine()
         args = sys.argv[1:] if argv is None else list(argv)
         meta = {"command": "python -m bench.tables " + shlex.join(args),
                 "runs": f"{len(tl)} ({a.seeds} seed(s) each, {a.duration or d.duration_s:g} s, "
                         f"impact at {d.impact_time_s:g} s at "
                         f"({d.impact_point_m[0]:g}, {d.impact_point_m[1]:g}) m, with noise)",
+                "sensing": sensing_text(sp),
                 "wall time": f"{wall:.1f} s on {a.jobs} job(s)",
                 "machine": f"{mc['machine']}, {mc['cpus']} cpus, Python {mc['python']}"}
         p = Path(a.markdown)

@@ -14,11 +14,13 @@ from bench import tables
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _row(controller="dca", scenario="static", m=0.5, h=0.8, seed=0, v=1.0, failed=False):
+def _row(controller="dca", scenario="static", m=0.5, h=0.8, seed=0, v=1.0, failed=False,
+         sensing="mocap"):
     metric = tables.METRIC[scenario]
     other = "mae_p_cm" if metric == "mae_v_cm_s" else "mae_v_cm_s"
     return {"controller": controller, "scenario": scenario, "mass_kg": m, "height_m": h,
-            "seed": seed, metric: v, other: 0.5 * v, "max_pos_err_cm": 10 * v,
+            "seed": seed, "sensing": sensing, metric: v, other: 0.5 * v,
+            "max_pos_err_cm": 10 * v,
             "failed": failed, "fail_reason": "tilt past 90 deg" if failed else "",
             "t_end_s": 3.4 if failed else 10.0, "aggregate": False, "wall_s": 0.1,
             "paper": tables.paper_value(controller, scenario, m, h)}
@@ -106,7 +108,8 @@ def test_main_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
     def fake(task):
         v = 1.0 + task["seed"] + 10 * task["mass_kg"] + task["height_m"]
         r = _row(task["controller"], task["scenario"], task["mass_kg"], task["height_m"],
-                 task["seed"], v, failed=task["controller"] == "nmrac" and task["mass_kg"] > 0.3)
+                 task["seed"], v, failed=task["controller"] == "nmrac" and task["mass_kg"] > 0.3,
+                 sensing=task["sensing"])
         r["mae_v_cm_s"] = float("nan") if r["failed"] else r["mae_v_cm_s"]
         return r
 
@@ -126,12 +129,43 @@ def test_main_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
         for k in ("controller", "scenario", "mass_kg", "height_m", "mae_v_cm_s", "mae_p_cm",
                   "failed", "seed", "paper"):
             assert k in r
+        assert r["sensing"] == "mocap"  # the default profile, named in every row
     for r in aggs:
         assert {"mean", "std", "n"} <= r.keys()
     out = capsys.readouterr().out
     assert "Table I" in out and "Table II" in out and "FAILED" in out
     assert "wall time" in out
     assert "| dca ours | dca paper | nmrac ours | nmrac paper |" in md.read_text()
+    assert "sensing: mocap (noise x1, pose 500 Hz, latency 0 ms)" in md.read_text()
+    assert "sensing mocap" in out
+
+
+def test_the_sensing_profile_reaches_every_run_and_row(tmp_path, monkeypatch):
+    seen = []
+
+    def fake(task):
+        seen.append(task["sensing"])
+        return _row(task["controller"], task["scenario"], task["mass_kg"], task["height_m"],
+                    task["seed"], 1.0, sensing=task["sensing"])
+
+    monkeypatch.setattr(tables, "_run_cell", fake)
+    js = tmp_path / "t.json"
+    assert tables.main(["--controllers", "dca", "--seeds", "2", "--sensing",
+                        "mocap-120hz-10ms", "--json", str(js), "--quiet"]) == 0
+    rows = json.loads(js.read_text())
+    assert len(seen) == 24 and set(seen) == {"mocap-120hz-10ms"}
+    assert len(rows) == 36 and {r["sensing"] for r in rows} == {"mocap-120hz-10ms"}
+    # the aggregate keeps profiles apart
+    mixed = [_row(seed=0, v=1.0), _row(seed=1, v=3.0), _row(seed=0, v=9.0, sensing="paper")]
+    agg = {r["sensing"]: r for r in tables.aggregate(mixed)}
+    assert agg["mocap"]["mean"] == 2.0 and agg["paper"]["mean"] == 9.0
+
+
+def test_a_run_cell_row_carries_its_profile():
+    row = tables._run_cell({"controller": "dca", "scenario": "static", "mass_kg": 0.2,
+                            "height_m": 0.2, "seed": 0, "duration_s": 0.2, "sensing": "paper"})
+    assert row["sensing"] == "paper" and row["noise_scale"] == 10.0
+    assert row["pose_rate_hz"] == 500.0 and row["latency_s"] == 0.0
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -140,6 +174,7 @@ def test_main_writes_json_and_markdown(tmp_path, monkeypatch, capsys):
     (["--jobs", "0"], "--jobs"),
     (["--jobs", "two"], "--jobs"),
     (["--duration", "-1"], "--duration"),
+    (["--sensing", "no-such"], "--sensing: 'no-such' is not a sensing profile"),
     ([], "--json"),
 ])
 def test_cli_rejects_bad_arguments(args, needle, tmp_path):
