@@ -400,6 +400,9 @@ def build_parser() -> Parser:
                    help="sim speed, times real time (default 1)")
     d.add_argument("--mass", type=_mass, default=0.5, metavar="KG")
     d.add_argument("--height", type=positive_float, default=0.8, metavar="M")
+    d.add_argument("--sensing", default=None, metavar="PROFILE",
+                   help="the simulator's sensing profile (sitl/sim.toml [sensing]; "
+                        "default mocap), passed on to sitl start")
     d.add_argument("--free-ports", action="store_true",
                    help="free loopback ports instead of the instance's (tests)")
     add_signing_options(d)

@@ -1,7 +1,8 @@
 """``groundstation demo``: the whole product in one command.
 
-Starts ``sitl start --scenario idle`` (real time by default) and ``flightstack
-start`` as child processes with the embedded zenoh default (peers on
+Starts ``sitl start --scenario idle`` (real time by default; ``--sensing NAME``
+is passed on to it, a profile it refuses ends the demo with its one line, exit 2)
+and ``flightstack start`` as child processes with the embedded zenoh default (peers on
 loopback, no router), then flies one mission through the MAVLink mission
 protocol: take-off to 2 m, hover 10 s with a 0.5 kg payload dropped from
 0.8 m onto (0.2, 0.2) m of the body 3 s into the hover (the paper's static
@@ -34,6 +35,7 @@ import time
 from pathlib import Path
 
 from protocols import zenoh_link as zl
+from protocols.cli import fail
 from protocols.ports import ports
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,8 +68,10 @@ class Children:
     """sitl and flightstack as child processes; output to files in ``out``."""
 
     def __init__(self, out: Path, instance: int, controller: str, speed: float,
-                 free_ports: bool, signing_key_file: str | None = None, signing_key=None):
+                 free_ports: bool, signing_key_file: str | None = None, signing_key=None,
+                 sensing: str | None = None):
         self.out = out
+        self.sensing = [] if sensing is None else ["--sensing", sensing]
         self._key_dir = None
         self.signing = []
         if signing_key_file is not None:
@@ -122,8 +126,15 @@ class Children:
         i = str(self.i)
         self._start("sitl", ["sitl.cli", "start", "--instance", i, "--scenario", "idle",
                              "--speed", f"{self.speed:g}", "--hil-port", str(self.hil),
-                             "--zenoh-listen", self.sitl_ep])
-        self._wait_line("sitl", "HIL server on", 60.0)
+                             "--zenoh-listen", self.sitl_ep, *self.sensing])
+        try:
+            self._wait_line("sitl", "HIL server on", 60.0)
+        except ChildDied:
+            if self.procs["sitl"].poll() == 2:  # it refused an argument (e.g. --sensing)
+                lines = (self.out / "sitl.log").read_text(errors="replace").strip()
+                fail("groundstation demo", lines.splitlines()[-1].partition("error: ")[2]
+                     if lines else "sitl refused its arguments")
+            raise
         say(f"sitl started (pid {self.procs['sitl'].pid}, HIL tcp:127.0.0.1:{self.hil}, "
             f"zenoh {self.sitl_ep})")
         self._start("flightstack", ["flightstack.cli", "start", "--instance", i, "--controller",
@@ -173,7 +184,7 @@ def run_demo(args) -> int:
 
     key = getattr(args, "signing", None)
     kids = Children(out, args.instance, args.controller, args.speed, args.free_ports,
-                    getattr(args, "signing_key", None), key)
+                    getattr(args, "signing_key", None), key, getattr(args, "sensing", None))
     gs = argparse.Namespace(
         cmd="demo", instance=args.instance, connect=f"udpout:127.0.0.1:{kids.gcs_local}",
         timeout=30.0, zenoh_connect=[kids.sitl_ep, kids.fs_ep], zenoh_config=None, arm=True,

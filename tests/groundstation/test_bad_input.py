@@ -57,6 +57,18 @@ def test_bad_arguments_exit_2_with_one_line(argv, needle):
     assert lines[0].startswith("groundstation") and needle in lines[0], lines[0]
 
 
+def test_demo_with_an_unknown_sensing_profile_exits_2_with_its_simulator_s_line(tmp_path):
+    """The demo passes --sensing to its simulator, which refuses an unknown profile:
+    the demo ends with that one line (naming the option and the profiles), exit 2."""
+    r = gs("demo", "--sensing", "no-such", "--free-ports", "--out", tmp_path / "demo",
+           timeout=60)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert lines[0].startswith("groundstation demo: error: --sensing: 'no-such' is not a "
+                               "sensing profile (sensing.profiles: mocap"), lines[0]
+
+
 @pytest.mark.parametrize("name", ["x.rrd", "x.tlog", "x.txt", "empty.rrd"])
 def test_report_of_a_bad_file_exits_2(garbage, name):
     r = gs("report", garbage / name, timeout=60)
