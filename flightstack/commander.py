@@ -71,6 +71,7 @@ from flightstack.commander_api import (  # noqa: F401 - the commander's API type
     MissionProgress,
     StatusText,
 )
+from flightstack.failsafe import Action, Condition, FailsafeState, Vehicle, policy
 from flightstack.params import CommanderParams, VehicleParams
 from flightstack.trajectory import (
     Hover,
@@ -205,8 +206,8 @@ class Commander:
         self._sp_planned = None  # the setpoint the offboard trajectory was built for
         self._failsafe = False
         self._gcs_t: float | None = None
-        self._gcs_lost = False
-        self._dll_action_t: float | None = None  # GCS-loss failsafe: act at this time
+        # GCS and offboard loss follow the failsafe policy (flightstack/failsafe.py)
+        self._fs = FailsafeState(self._failsafe_rules(params))
         self._mission: list = []
         self._mis_cur = 0  # index of the current mission item
         self._mis_reached: list[int] = []
@@ -224,6 +225,19 @@ class Commander:
         """New validated parameters (e.g. after a PARAM_SET); used from the next request."""
         with self._lock:
             self._params = params
+            self._fs.rules = self._failsafe_rules(params)
+
+    @staticmethod
+    def _failsafe_rules(params: CommanderParams):
+        return policy(nav_dll_act=int(params.nav_dll_act), com_fail_act_t=params.com_fail_act_t)
+
+    @property
+    def _gcs_lost(self) -> bool:
+        return self._fs.active(Condition.GCS_LOST)
+
+    def _vehicle_state(self) -> Vehicle:
+        busy = (self._main, self._sub) in ((MAIN_AUTO, SUB_AUTO_RTL), (MAIN_AUTO, SUB_AUTO_LAND))
+        return Vehicle(armed=self._armed, flying=self._armed and self._flying(), busy=busy)
 
     def set_home(self, home_W) -> CommandResult:
         if not _finite(home_W):
@@ -295,9 +309,9 @@ class Commander:
         with self._lock:
             self._gcs_t = float(t)
             if self._gcs_lost:
-                self._gcs_lost = False
-                if self._dll_action_t is not None:  # back before the action: stay in hold
-                    self._dll_action_t = None
+                pending = self._fs.pending(Condition.GCS_LOST) is not None
+                self._fs.step(float(t), Condition.GCS_LOST, False, self._vehicle_state())  # clears
+                if pending:  # back before the action: it is cancelled, the hold stays
                     self._say(MavSeverity.INFO, "Connection to ground station regained: holding")
                 else:
                     self._say(MavSeverity.INFO, "Connection to ground station regained")
@@ -323,7 +337,7 @@ class Commander:
     def _set_mode(self, main: int, sub: int) -> None:
         self._main, self._sub = main, sub
         self._failsafe = False
-        self._dll_action_t = None
+        self._fs.cancel(Condition.GCS_LOST)  # a new mode cancels a pending GCS-loss action
         self._goal = None
         self._orbit = None
         self._land_t0 = None
@@ -900,11 +914,14 @@ class Commander:
                     self._assign(Hover(self._home))
                 return self._output(self._traj)
             self._watch_links(t)
-            if self._armed and self._main == MAIN_OFFBOARD and not self._stream_ok():
-                self._set_mode(MAIN_POSCTL, SUB_POSCTL_POSCTL)  # PX4 COM_OBL_RC_ACT 0
-                self._failsafe = True
-                self._pending = self._hold_plan()
-                self._say(MavSeverity.CRITICAL, "Offboard setpoints lost: position hold")
+            if self._armed and self._main == MAIN_OFFBOARD:
+                d = self._fs.step(t, Condition.OFFBOARD_LOST, not self._stream_ok(),
+                                  self._vehicle_state())
+                if d.action is Action.HOLD:
+                    self._set_mode(MAIN_POSCTL, SUB_POSCTL_POSCTL)  # PX4 COM_OBL_RC_ACT 0
+                    self._failsafe = True
+                    self._pending = self._hold_plan()
+                    self._say(MavSeverity.CRITICAL, "Offboard setpoints lost: position hold")
             if self._armed and (self._main, self._sub) == (MAIN_AUTO, SUB_AUTO_MISSION):
                 self._mis_step(t)
             if self._armed and self._pending is not None:
@@ -943,38 +960,34 @@ class Commander:
             self._assign(self._disarmed_hover)
 
     def _watch_links(self, t: float) -> None:
-        """GCS link loss (COM_DL_LOSS_T without a GCS heartbeat, once one was heard): a
-        flying vehicle holds for COM_FAIL_ACT_T, then NAV_DLL_ACT (1 hold, 2 return,
-        3 land), as PX4's failsafe state machine does. A returning or landing vehicle
-        carries on; a heartbeat before the action cancels it (the hold stays); any mode
-        change cancels it too (``_set_mode``)."""
+        """GCS link loss: COM_DL_LOSS_T without a GCS heartbeat, once one was heard. What
+        follows is the failsafe policy's GCS_LOST rule (flightstack/failsafe.py): a flying
+        vehicle holds, then after COM_FAIL_ACT_T does NAV_DLL_ACT (1 hold, 2 return,
+        3 land), as PX4's failsafe state machine does; a returning or landing vehicle
+        carries on; a heartbeat before the action cancels it (the hold stays), and so
+        does any mode change (``_set_mode``)."""
         pr = self._params
-        if (self._gcs_t is not None and not self._gcs_lost
-                and t - self._gcs_t > pr.com_dl_loss_t):
-            self._gcs_lost = True
-            act = int(pr.nav_dll_act)
-            busy = (self._main, self._sub) in ((MAIN_AUTO, SUB_AUTO_RTL), (MAIN_AUTO,
-                                                                           SUB_AUTO_LAND))
-            if act == 0 or not self._armed or not self._flying() or busy:
-                self._say(MavSeverity.CRITICAL, "Connection to ground station lost")
-                return
+        if self._gcs_t is None or t - self._gcs_t <= pr.com_dl_loss_t:
+            return
+        d = self._fs.step(t, Condition.GCS_LOST, True, self._vehicle_state())
+        if d.action is Action.WARN:
+            self._say(MavSeverity.CRITICAL, "Connection to ground station lost")
+        elif d.action is Action.HOLD:
             self._hold_locked(MAIN_AUTO, SUB_AUTO_LOITER)
+            self._fs.schedule(Condition.GCS_LOST, d.due_t)  # its own hold keeps the action
             self._failsafe = True
-            names = {1: "hold", 2: "return", 3: "land"}
-            if act in (2, 3):
-                self._dll_action_t = t + pr.com_fail_act_t
+            if d.pending in (Action.RTL, Action.LAND):
+                what = "return" if d.pending is Action.RTL else "land"
                 self._say(MavSeverity.CRITICAL, f"Connection to ground station lost: holding, "
-                                             f"{names[act]} in {pr.com_fail_act_t:g} s")
+                                             f"{what} in {pr.com_fail_act_t:g} s")
             else:
                 self._say(MavSeverity.CRITICAL, "Connection to ground station lost: holding")
-        if self._dll_action_t is not None and t >= self._dll_action_t:
-            self._dll_action_t = None
-            act = int(pr.nav_dll_act)
-            res = self._rtl_locked() if act == 2 else self._land_locked()
+        elif d.action in (Action.RTL, Action.LAND):
+            res = self._rtl_locked() if d.action is Action.RTL else self._land_locked()
             if res.accepted:
                 self._failsafe = True
-                self._say(MavSeverity.CRITICAL, "Failsafe: ground station lost, "
-                                             f"{'returning' if act == 2 else 'landing'}")
+                doing = "returning" if d.action is Action.RTL else "landing"
+                self._say(MavSeverity.CRITICAL, f"Failsafe: ground station lost, {doing}")
 
     def _offboard_step(self, t: float) -> None:
         """(Re)plan towards the newest setpoint when it differs from the one planned for."""

@@ -163,6 +163,11 @@ class FailsafeState:
         if tr is not None:
             tr.due_t = None
 
+    def schedule(self, condition: Condition, due_t: float | None) -> None:
+        """Put back a pending action (the commander's own hold, which cancels pending
+        actions as any mode change does, must not cancel the one that ordered it)."""
+        self._tracks.setdefault(condition, _Track()).due_t = due_t
+
     def reset(self, condition: Condition | None = None) -> None:
         if condition is None:
             self._tracks.clear()
