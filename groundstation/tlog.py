@@ -4,7 +4,7 @@ convert them for the Rerun viewer, and write them.
 A ``.tlog`` (QGroundControl, MAVProxy) is a sequence of records, each an 8-byte
 big-endian UNIX time in microseconds (when the ground station received the frame)
 followed by one raw MAVLink frame. pymavlink reads it (``mavutil.mavlink_connection``
-picks its log reader from the suffix). What the vehicle sends (``flightstack.gcs``):
+picks its log reader from the suffix). What the vehicle sends (``flightstack.mavlink``):
 
 * LOCAL_POSITION_NED -> ``t_truth``, ``p_W``, ``v_W``: ENU = (y, x, -z)_NED
   (:func:`protocols.frames.ned_to_enu`);

@@ -26,6 +26,7 @@ import numpy as np
 from flightstack.failsafe import Action, Condition, FailsafeState, Vehicle, nmpc_rule
 from flightstack.params import FlightParams
 from flightstack.trajectory import window
+from protocols.mavlink_enums import MavSeverity
 from protocols.rotation import quat_to_rot
 
 from .allocation import Allocator
@@ -38,7 +39,7 @@ from .types import Measurement
 #: The NMPC rule needs no vehicle state (it applies in the air and on the ground alike).
 _FLYING = Vehicle(armed=True, flying=True)
 STATUS_FALLBACK = 4  # ControlStatus.nmpc_status while the hover fallback flies
-SEVERITY_CRITICAL, SEVERITY_INFO = 2, 6  # MAV_SEVERITY of the events
+SEVERITY_CRITICAL, SEVERITY_INFO = MavSeverity.CRITICAL, MavSeverity.INFO  # of the events
 
 
 def z_B_W(q: np.ndarray) -> tuple[float, float, float]:
