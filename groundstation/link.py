@@ -467,9 +467,10 @@ class VehicleLink:
         last_sent = count
         retries = 0
         while True:
-            with self._cond:
-                if not self._w.mission:
-                    self._cond.wait(MISSION_ITEM_TIMEOUT_S)
+            with self._cond:  # woken by every message: wait out the whole timeout
+                end = time.monotonic() + MISSION_ITEM_TIMEOUT_S
+                while not self._w.mission and time.monotonic() < end:
+                    self._cond.wait(max(0.0, end - time.monotonic()))
                 msg = self._w.mission.popleft() if self._w.mission else None
             if msg is None:
                 retries += 1
