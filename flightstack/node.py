@@ -2,7 +2,7 @@
 
 It connects to the simulator's HIL server (retrying until it is there) and
 runs the controller on the simulator's sample timestamps, never the wall
-clock: each HIL_SENSOR (the IMU, every sample) triggers one controller step,
+clock: each HIL_SENSOR with the IMU (every sample) triggers one controller step,
 answered at once by HIL_ACTUATOR_CONTROLS with the same ``time_usec``. The
 step's measurement is the newest pose delivered (ODOMETRY: position, attitude,
 velocity, held until the next; at the sensing profile's rate and latency, stamped
@@ -286,7 +286,7 @@ class FlightNode:
         u_N = self.controller.command(meas)
         dt = time.perf_counter() - t0
         reply = self.link.encode_args(_ACTUATORS, mav.hil_actuator_controls_args(
-            time_usec, u_N / self.f_max, armed, lockstep=True))
+            time_usec, (u_N / self.f_max).tolist(), armed, lockstep=True))
         conn.sendall(reply)
         t_sent = time.perf_counter()
         self.stats.answer_s += t_sent - self._t_rx
@@ -339,6 +339,8 @@ class FlightNode:
             for m in self.link.feed(data):
                 mid = m.get_msgId()
                 if mid == _HIL_SENSOR:
+                    if not m.fields_updated & mav.HIL_SENSOR_GYRO:
+                        continue  # the magnetometer and barometer's: not used
                     try:
                         self._on_sample(m, conn)
                     except OSError:

@@ -283,12 +283,19 @@ def hil_sensor_args(
     With ``q_WB`` the fixed Earth field :data:`MAG_NED_GAUSS` is rotated into
     the body (MAG bits set); with ``z_W`` (height above home, m) the ISA
     pressure, pressure altitude and temperature are filled (BARO bits set).
+    ``accel_FLU`` and ``gyro_FLU`` None: a message of the magnetometer and
+    barometer only (their bits set, the IMU's not), as a simulator sends each
+    sensor's fields when it has them (PX4 reads every field group by its bits).
     Returns the message's fields in its constructor's order (``Link.encode_args``).
     """
     t = _time(time_usec)
-    a = _flu_frd(_floats(accel_FLU, 3, "accel_FLU"))
-    w = _flu_frd(_floats(gyro_FLU, 3, "gyro_FLU"))
-    fields = HIL_SENSOR_ACCEL | HIL_SENSOR_GYRO
+    if accel_FLU is None and gyro_FLU is None:
+        a = w = [0.0, 0.0, 0.0]
+        fields = 0
+    else:
+        a = _flu_frd(_floats(accel_FLU, 3, "accel_FLU"))
+        w = _flu_frd(_floats(gyro_FLU, 3, "gyro_FLU"))
+        fields = HIL_SENSOR_ACCEL | HIL_SENSOR_GYRO
     mag = [0.0, 0.0, 0.0]
     if q_WB is not None:
         mag = _rot_t(_q_swap(_floats(q_WB, 4, "q_WB")), _MAG_NED)
@@ -559,7 +566,20 @@ def decode_actuators(msg) -> tuple[int, np.ndarray, bool]:
 
 
 def decode_actuators_list(msg) -> tuple[int, list[float], bool]:
-    """:func:`decode_actuators` with u01 as a float list (the simulator's 500 Hz path)."""
+    """:func:`decode_actuators` with u01 as a float list (the simulator's 500 Hz path:
+    a straight line for the usual plausible answer; anything else goes through the
+    checks below, which raise the errors)."""
+    try:
+        if msg.get_msgId() == _ID_ACTUATORS:
+            u0, u1, u2, u3 = msg.controls[:4]
+            lo, hi = -U01_TOL, 1.0 + U01_TOL
+            if lo <= u0 <= hi and lo <= u1 <= hi and lo <= u2 <= hi and lo <= u3 <= hi:
+                if msg.mode & HIL_MODE_ARMED:
+                    return int(msg.time_usec), [min(1.0, max(0.0, x)) for x in
+                                                (u0, u1, u2, u3)], True
+                return int(msg.time_usec), [0.0] * 4, False
+    except (TypeError, ValueError, AttributeError):
+        pass  # not a plausible answer: the checks say what is wrong
     _expect(msg, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, "HIL_ACTUATOR_CONTROLS")
     u = _chk(list(msg.controls[:4]), "controls", 1.0 + U01_TOL)
     if min(u) < -U01_TOL:
@@ -567,6 +587,9 @@ def decode_actuators_list(msg) -> tuple[int, list[float], bool]:
     armed = bool(msg.mode & HIL_MODE_ARMED)
     u = [min(1.0, max(0.0, x)) for x in u] if armed else [0.0] * 4
     return int(msg.time_usec), u, armed
+
+
+_ID_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 
 
 def is_lockstep(msg) -> bool:
@@ -666,6 +689,10 @@ class _Layout:
                                  {"_pack": cls.unpacker.pack})
         self.record = eval(f"lambda v: _new(_T, ({put},))",  # noqa: S307
                            {"_new": tuple.__new__, "_T": self.type})
+        if list(cls.fieldnames) == list(cls.ordered_fieldnames) and not any(cls.array_lengths):
+            self.record = eval("lambda v: _new(_T, v)",  # noqa: S307 - the wire order is it
+                               {"_new": tuple.__new__, "_T": self.type})
+        self.unpack_from = cls.unpacker.unpack_from
 
 
 _LAYOUTS: dict[int, _Layout] = {}
@@ -876,9 +903,12 @@ class Link:
     @staticmethod
     def _decode_fast(lay: _Layout, buf: bytearray, pos: int):
         """CRC-check and parse one unsigned frame of a fast id (None when the CRC fails)."""
-        end = pos + _HDR2 + buf[pos + 1]
+        n = buf[pos + 1]
+        end = pos + _HDR2 + n
         if _crc16(lay.crc_extra, _crc16(buf[pos + 1:end])) != buf[end] | (buf[end + 1] << 8):
             return None
+        if n == lay.size:  # not truncated: parsed in place
+            return lay.record(lay.unpack_from(buf, pos + _HDR2))
         payload = bytes(buf[pos + _HDR2:end])
         if len(payload) < lay.size:  # MAVLink 2 truncation: the dropped bytes were zeros
             payload += bytes(lay.size - len(payload))

@@ -5,11 +5,12 @@ stack connects. Every sample (500 Hz) the simulator sends, in one write: the
 ODOMETRY the pose feed delivers at this sample, if any (the noisy motion-capture
 pose, stamped with the time its frame was *taken*: every sample, at once, in the
 default ``mocap`` profile; at the feed's rate and latency otherwise,
-sitl/sensing.py), then HIL_SENSOR (the IMU, stamped with the sample's
-``time_usec``), which triggers the flight stack's step. HIL_STATE_QUATERNION
-(ground truth, kept but not used by the flight stack) follows in a second write,
-so its encoding overlaps with the flight stack's step. It receives
-HIL_ACTUATOR_CONTROLS.
+sitl/sensing.py), then HIL_SENSOR with the IMU (accelerometer and gyro, stamped
+with the sample's ``time_usec``), which triggers the flight stack's step. A
+second write follows, its encoding overlapping with the flight stack's step:
+HIL_SENSOR with the magnetometer and barometer of the sample (their
+``fields_updated`` bits only) and HIL_STATE_QUATERNION (ground truth), which the
+flight stack does not use. It receives HIL_ACTUATOR_CONTROLS.
 
 * Lockstep (default): physics advances past a sample only once the actuator
   message answering that sample (same ``time_usec``) has arrived, so a run is
@@ -242,15 +243,14 @@ class SimServer:
     # -- HIL --------------------------------------------------------------
     def _sample_bytes(self):
         """The current sample's first write: the ODOMETRY the pose feed delivers now (if
-        any, stamped with the time its frame was taken) and HIL_SENSOR (the IMU, the
+        any, stamped with the time its frame was taken) and HIL_SENSOR with the IMU (the
         flight stack's trigger). Returns (time_usec, bytes, the sensor sample for
         :meth:`_after_bytes`, whether an ODOMETRY is in the bytes)."""
         t_usec = round(self.sim.t * 1e6)
         # (p_W, q_WB, v_W, omega_B, accel_B) now, float lists; the frame delivered now
         s, frame = self.sim.sense_lists()
         link = self._link
-        p, q, _, w, a = s
-        imu = link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, a, w, q, p[2]))
+        imu = link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, s[4], s[3]))
         if frame is None:
             return t_usec, imu, s, False
         t_taken, f = frame
@@ -259,13 +259,19 @@ class SimServer:
         return t_usec, pose + imu, s, True
 
     def _after_bytes(self, t_usec: int, s) -> tuple[bytes, tuple]:
-        """HIL_STATE_QUATERNION (ground truth) of the current sample, and the truth it
-        came from (for :meth:`_publish_truth`). It goes out after the trigger: the flight
-        stack only keeps it, so building it overlaps with the flight stack's step."""
+        """HIL_SENSOR with the magnetometer and barometer (from the sample's attitude and
+        height) and HIL_STATE_QUATERNION (ground truth) of the current sample, and the
+        truth they came from (for :meth:`_publish_truth`). They go out after the trigger:
+        the flight stack does not use them, so building them overlaps with its step."""
         tr = self.sim.truth_lists()
         x = tr[1]
-        return self._link.encode_args(_HIL_STATE, mav.hil_state_quaternion_args(
-            t_usec, x[0:3], x[3:7], x[7:10], x[10:13])), tr
+        link = self._link
+        return b"".join((
+            link.encode_args(_HIL_SENSOR, mav.hil_sensor_args(t_usec, None, None, s[1],
+                                                              s[0][2])),
+            link.encode_args(_HIL_STATE, mav.hil_state_quaternion_args(
+                t_usec, x[0:3], x[3:7], x[7:10], x[10:13])),
+        )), tr
 
     def _take_commands(self, messages, t_usec: int) -> bool:
         """Apply actuator messages; True when one answers sample t_usec."""

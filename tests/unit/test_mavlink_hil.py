@@ -94,6 +94,22 @@ def test_decode_hil_gyro_is_decode_hil_sensor_s_gyro_and_refuses_what_it_refuses
         mav.decode_hil_gyro(_through(_odom_msg()))
 
 
+def test_hil_sensor_of_the_magnetometer_and_barometer_only():
+    """The simulator's second HIL_SENSOR of a sample: mag and baro bits only, the IMU
+    fields absent (NaN when decoded), refused as a trigger."""
+    q = _q(3)
+    full = mav.decode_hil_sensor(_through(mav.hil_sensor(7, [0, 0, 9.8], [0, 0, 0], q, 3.0)))
+    m = _through(mav.hil_sensor(7, None, None, q, 3.0))
+    assert m.fields_updated == mav.HIL_SENSOR_MAG | mav.HIL_SENSOR_BARO
+    s = mav.decode_hil_sensor(m)
+    assert np.isnan(s.accel_B).all() and np.isnan(s.gyro_B).all()
+    assert s.mag_B.tolist() == full.mag_B.tolist()
+    assert (s.abs_pressure_hpa, s.pressure_alt_m, s.temperature_c) == (
+        full.abs_pressure_hpa, full.pressure_alt_m, full.temperature_c)
+    with pytest.raises(mav.HilDecodeError, match="without the gyro"):
+        mav.decode_hil_gyro(m)
+
+
 def test_mag_at_identity_is_the_earth_field_in_flu():
     s = mav.decode_hil_sensor(_through(mav.hil_sensor(1, [0, 0, 9.8], [0, 0, 0],
                                                       [1, 0, 0, 0], 0.0)))

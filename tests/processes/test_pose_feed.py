@@ -34,9 +34,10 @@ def _sim_file(tmp_path, rate, latency_samples):
 
 
 def _fly_scripted(tmp_path, sim_file, duration_s, u01):
-    """A scripted flight stack: answers every HIL_SENSOR with the constant command u01.
-    Returns (the ODOMETRY frames as (sample index delivered at, decoded), the HIL_SENSOR
-    times, the simulator's truth from zenoh by time_usec)."""
+    """A scripted flight stack: answers every IMU sample (HIL_SENSOR with the gyro) with
+    the constant command u01. Returns (the ODOMETRY frames as (sample index delivered
+    at, decoded), the IMU samples' times, the simulator's truth from zenoh by
+    time_usec); checks that each sample's magnetometer and barometer come after it."""
     hil, zport = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     err = tmp_path / "sitl.err"
@@ -51,7 +52,7 @@ def _fly_scripted(tmp_path, sim_file, duration_s, u01):
         wait_for_line(err, "HIL server on", 60.0, proc)
         rec = Recorder(endpoint)
         time.sleep(0.5)  # the subscription reaches the publisher before samples flow
-        frames, imu_t = [], []
+        frames, imu_t, other_t = [], [], []
         link = mav.Link(255, 1, fast_ids=mav.FAST_IDS_HIL)
         with socket.create_connection(("127.0.0.1", hil), timeout=30) as s:
             while True:
@@ -63,10 +64,15 @@ def _fly_scripted(tmp_path, sim_file, duration_s, u01):
                     if mid == mav.mavlink.MAVLINK_MSG_ID_ODOMETRY:
                         frames.append((len(imu_t), mav.decode_odometry(m)))
                     elif mid == mav.mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
-                        imu_t.append(m.time_usec)
-                        s.sendall(link.encode(mav.hil_actuator_controls(m.time_usec, u01,
-                                                                        True)))
+                        if m.fields_updated & mav.HIL_SENSOR_GYRO:
+                            imu_t.append(m.time_usec)
+                            s.sendall(link.encode(mav.hil_actuator_controls(
+                                m.time_usec, u01, True)))
+                        else:  # the magnetometer and barometer, after the trigger
+                            assert m.fields_updated == mav.HIL_SENSOR_MAG | mav.HIL_SENSOR_BARO
+                            other_t.append(m.time_usec)
         assert proc.wait(timeout=30) == 0, err.read_text()
+        assert other_t == imu_t
         n = len(imu_t)
         end = time.monotonic() + 10
         while len(rec.truth) < n and time.monotonic() < end:
@@ -117,7 +123,7 @@ def test_the_simulator_sends_each_frame_latency_samples_after_it_was_taken(tmp_p
 
 def test_the_pair_flies_the_latency_profile_as_the_in_process_loop_does():
     """The flight stack holds the pose as bench.closed_loop does (whose delay is tested
-    against ground truth in tests/closed_loop/test_sensing.py): the two agree to float32
+    against ground truth in tests/closed_loop/test_sensing_profiles.py): the two agree to float32
     on the wire, while one sample more or less latency moves MAE_v by 0.1-0.2 %."""
     pair = run_pair("static", 0.5, 0.8, seed=2, duration=10.0, timeout_s=300,
                     sensing="mocap-120hz-10ms")
