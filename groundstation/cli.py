@@ -221,17 +221,105 @@ def cmd_log(args) -> int:
     return 0
 
 
+def _read_mission_file(args, sysid: int):
+    """The mission file of ``mission upload|fly``, read and checked against what the
+    vehicle flies; a bad file ends the command (one line, exit 2) before any upload."""
+    from flightstack.commander_api import MISSION_COMMANDS
+
+    from . import mission_files as mfiles
+
+    prog = f"groundstation mission {args.kind}"
+    try:
+        mf = mfiles.read(args.file, target_system=sysid)
+        mfiles.check_commands(mf, MISSION_COMMANDS, str(args.file))
+    except mfiles.MissionFileError as exc:
+        fail(prog, str(exc))
+    if not mf.items:
+        fail(prog, f"{args.file}: no mission items")
+    return mf
+
+
+def _save_mission(args, plan_of) -> int:
+    """``mission hover|circle --save FILE``: the built-in mission, written as a file (the
+    vehicle's home and position, as the flight would take them)."""
+    from . import mission_files as mfiles
+    from .session import home_position
+
+    prog = f"groundstation mission {args.kind}"
+    try:
+        mfiles.file_format(args.save)
+    except mfiles.MissionFileError as exc:
+        fail(prog, str(exc))
+    with open_link(args) as link:
+        try:
+            plan = plan_of(link)
+            home = home_position(link)
+        except RuntimeError as exc:
+            return _refused(args, exc)
+    try:
+        mfiles.write(args.save, mfiles.MissionFile(mfiles.normalised(plan.items), home))
+    except mfiles.MissionFileError as exc:
+        fail(prog, str(exc))
+    print(f"mission {plan.name}: {len(plan.items)} items written to {args.save}")
+    return 0
+
+
+def cmd_mission_upload(args) -> int:
+    from .link import MissionError
+
+    mf = _read_mission_file(args, 1 + args.instance)
+    with open_link(args) as link:
+        try:
+            link.upload_mission(mf.items)
+        except MissionError as exc:
+            return _refused(args, exc)
+    print(f"mission {args.file}: {len(mf.items)} items uploaded")
+    return 0
+
+
+def cmd_mission_download(args) -> int:
+    from . import mission_files as mfiles
+    from .link import MissionError
+    from .session import home_position
+
+    prog = "groundstation mission download"
+    try:
+        mfiles.file_format(args.file)
+    except mfiles.MissionFileError as exc:
+        fail(prog, str(exc))
+    with open_link(args) as link:
+        try:
+            items = link.download_mission()
+            home = home_position(link)
+        except (MissionError, RuntimeError) as exc:
+            return _refused(args, exc)
+    try:
+        mfiles.write(args.file, mfiles.MissionFile(mfiles.normalised(items, 1 + args.instance),
+                                                   home))
+    except mfiles.MissionFileError as exc:
+        fail(prog, str(exc))
+    print(f"mission: {len(items)} items downloaded to {args.file}")
+    return 0
+
+
 def cmd_mission(args) -> int:
-    from .mission import circle_plan, hover_plan
+    from .mission import circle_plan, file_plan, hover_plan
 
     sysid = 1 + args.instance
     if args.kind == "hover":
         def plan_of(link):
             return hover_plan(args.alt, args.hold, sysid, land=not args.no_land)
-    else:
+    elif args.kind == "circle":
         def plan_of(link):
             return circle_plan(args.radius, args.speed, args.laps, args.alt,
                                center_latlon(link), sysid, land=not args.no_land)
+    else:  # fly FILE
+        mf = _read_mission_file(args, sysid)
+
+        def plan_of(link):
+            return file_plan(mf.items, Path(args.file).name, home=mf.home)
+    if getattr(args, "save", None):
+        return _save_mission(args, plan_of)
     log_out = None if args.no_log else args.log_dir
     try:
         summary, report, rec = run_logged_mission(args, plan_of, log_out=log_out)
@@ -340,7 +428,8 @@ def build_parser() -> Parser:
         _common(c)
         c.set_defaults(func=cmd_simple)
 
-    m = sub.add_parser("mission", help="fly a hover or circle mission")
+    m = sub.add_parser("mission", help="fly a hover or circle mission or a mission "
+                       "file; upload and download mission files")
     msub = m.add_subparsers(dest="kind", required=True, parser_class=Parser, metavar="KIND")
     mh = msub.add_parser("hover", help="take off, hover, land")
     mh.add_argument("--alt", type=_alt, default=2.0, metavar="M", help="default 2 m")
@@ -351,14 +440,30 @@ def build_parser() -> Parser:
     mc.add_argument("--speed", type=positive_float, required=True, metavar="M_S")
     mc.add_argument("--laps", type=_laps, default=1.0, metavar="N", help="default 1")
     mc.add_argument("--alt", type=_alt, default=2.0, metavar="M", help="default 2 m")
+    mf = msub.add_parser("fly", help="fly a mission file (.plan, .waypoints, .txt)")
+    mf.add_argument("file", type=_existing_file, metavar="FILE")
     for c in (mh, mc):
-        c.add_argument("--arm", action="store_true", help="arm the vehicle if it is disarmed")
         c.add_argument("--no-land", action="store_true", help="stay in the air at the end")
+        c.add_argument("--save", default=None, metavar="FILE",
+                       help="write the mission to FILE (.plan, .waypoints, .txt) instead of "
+                            "flying it")
+    for c in (mh, mc, mf):
+        c.add_argument("--arm", action="store_true", help="arm the vehicle if it is disarmed")
         c.add_argument("--no-log", action="store_true", help="no .tlog/.rrd recording")
         c.add_argument("--log-dir", default="logs", metavar="DIR", help="default ./logs")
         c.add_argument("--json", default=None, metavar="PATH", help="write the summary")
         _common(c)
         c.set_defaults(func=cmd_mission, cmd="mission")
+    mu = msub.add_parser("upload", help="upload a mission file (.plan, .waypoints, .txt)")
+    mu.add_argument("file", type=_existing_file, metavar="FILE")
+    mu.set_defaults(func=cmd_mission_upload)
+    md = msub.add_parser("download", help="write the vehicle's mission to FILE (.plan: "
+                         "QGroundControl; .waypoints, .txt: QGC WPL 110)")
+    md.add_argument("file", metavar="FILE")
+    md.set_defaults(func=cmd_mission_download)
+    for c in (mu, md):
+        _common(c)
+        c.set_defaults(cmd="mission")
 
     pl = sub.add_parser("payload", help="payload drops through the simulator's zenoh control")
     psub = pl.add_subparsers(dest="action", required=True, parser_class=Parser, metavar="ACTION")

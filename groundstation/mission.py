@@ -74,6 +74,53 @@ def circle_plan(radius: float, speed: float, laps: float, alt: float, center_lat
     return Plan(it, t, "circle")
 
 
+def file_plan(items: list, name: str, speed: float | None = None, home=None) -> Plan:
+    """A plan of items read from a mission file (:mod:`groundstation.mission_files`), with
+    a rough flight time from its legs (flat earth about ``home`` (lat, lon, ...) or the
+    first point; ``speed``: the file's, else 1 m/s, until a DO_CHANGE_SPEED)."""
+    v = speed if speed and speed > 0 else 1.0
+    origin = None if home is None else (home[0], home[1])
+    here = None if home is None else (0.0, 0.0)  # (east, north) m from the origin
+    alt = 0.0
+    t = 0.0
+    for it in items:
+        cmd = it.command
+        if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+            v = it.param2 if it.param2 > 0 else v
+            continue
+        if cmd == M.MAV_CMD_NAV_DELAY:
+            t += max(0.0, it.param1)
+            continue
+        if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            t += (0.0 if here is None else math.hypot(*here) / v) + _climb_s(alt)
+            continue
+        p = None
+        if it.x not in (0, 2**31 - 1) and it.y not in (0, 2**31 - 1):
+            lat, lon = it.x * 1e-7, it.y * 1e-7
+            origin = origin or (lat, lon)
+            p = ((lon - origin[1]) * 111_320.0 * math.cos(math.radians(origin[0])),
+                 (lat - origin[0]) * 111_320.0)
+        if p is not None and here is not None:
+            t += math.dist(p, here) / v + 2.0
+        here = p if p is not None else (here or (0.0, 0.0))
+        z = float(it.z) if math.isfinite(it.z) else alt
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            t += _climb_s(z)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            t += _climb_s(alt)
+            continue
+        else:
+            t += abs(z - alt) / 1.0
+        if cmd == M.MAV_CMD_NAV_LOITER_TIME:
+            t += max(0.0, it.param1)
+        elif cmd == M.MAV_CMD_NAV_LOITER_TURNS:
+            t += max(0.0, it.param1) * 2 * math.pi * abs(it.param3) / v + 2 * abs(it.param3) / v
+        elif cmd == M.MAV_CMD_NAV_WAYPOINT:
+            t += max(0.0, it.param1)
+        alt = z
+    return Plan(list(items), max(t, 5.0), name)
+
+
 @dataclass
 class Summary:
     completed: bool

@@ -162,3 +162,24 @@ def center_latlon(link):
     if g is None:
         raise RuntimeError("no position from the vehicle")
     return g.lat * 1e-7, g.lon * 1e-7
+
+
+def home_position(link, timeout_s: float = 3.0):
+    """The vehicle's home (lat deg, lon deg, AMSL alt m): HOME_POSITION (streamed at
+    0.5 Hz, asked for once), else where GLOBAL_POSITION_INT puts it."""
+    from .link import M
+
+    if link.latest("HOME_POSITION") is None:
+        try:
+            link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+        except Exception:  # noqa: BLE001 - it is streamed too
+            pass
+        link.wait_for(("HOME_POSITION",), timeout_s)
+    h = link.latest("HOME_POSITION")
+    if h is not None:
+        return h.latitude * 1e-7, h.longitude * 1e-7, h.altitude * 1e-3
+    link.wait_for(("GLOBAL_POSITION_INT",), timeout_s)
+    g = link.latest("GLOBAL_POSITION_INT")
+    if g is None:
+        raise RuntimeError("no position from the vehicle")
+    return g.lat * 1e-7, g.lon * 1e-7, (g.alt - g.relative_alt) * 1e-3
