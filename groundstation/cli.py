@@ -224,14 +224,13 @@ def cmd_log(args) -> int:
 def _read_mission_file(args, sysid: int):
     """The mission file of ``mission upload|fly``, read and checked against what the
     vehicle flies; a bad file ends the command (one line, exit 2) before any upload."""
-    from flightstack.commander_api import MISSION_COMMANDS
-
     from . import mission_files as mfiles
+    from .mission import VEHICLE_COMMANDS
 
     prog = f"groundstation mission {args.kind}"
     try:
         mf = mfiles.read(args.file, target_system=sysid)
-        mfiles.check_commands(mf, MISSION_COMMANDS, str(args.file))
+        mfiles.check_commands(mf, VEHICLE_COMMANDS, str(args.file))
     except mfiles.MissionFileError as exc:
         fail(prog, str(exc))
     if not mf.items:

@@ -28,6 +28,10 @@ LINK_LOST_S = 3.0
 TELEMETRY_HZ = 20.0
 CMD_NAMES = {16: "WAYPOINT", 18: "LOITER_TURNS", 19: "LOITER_TIME", 20: "RTL", 21: "LAND",
              22: "TAKEOFF", 93: "DELAY", 178: "CHANGE_SPEED"}
+#: the mission commands the vehicle flies, as a ground station knows its firmware's (QGC's
+#: FirmwarePlugin::supportedMissionCommands): flightstack.commander_api.MISSION_COMMANDS,
+#: which the ground station may not import (docs/DESIGN.md); a test keeps the two equal
+VEHICLE_COMMANDS = frozenset(CMD_NAMES)
 
 
 class MissionFailed(RuntimeError):

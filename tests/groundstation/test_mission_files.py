@@ -128,6 +128,13 @@ def test_pymavlink_mavwp_reads_our_waypoints(tmp_path):
             assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b), k
 
 
+def test_the_ground_station_knows_the_commands_the_vehicle_flies():
+    from flightstack.commander_api import MISSION_COMMANDS
+    from groundstation.mission import VEHICLE_COMMANDS
+
+    assert VEHICLE_COMMANDS == {int(c) for c in MISSION_COMMANDS}
+
+
 # --- refusals: one line, exit 2, before anything is sent ------------------------------------
 
 
