@@ -7,6 +7,7 @@ import json
 import math
 import os
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -283,3 +284,44 @@ def test_circle_save_writes_the_vehicle_s_position_as_centre(vehicle, tmp_path):
     turns = mf.items[2]
     assert (turns.x * 1e-7, turns.y * 1e-7) == pytest.approx(HOME[:2], abs=1e-5)
     assert turns.param3 == 2.0
+
+
+def test_a_waypoints_file_flies_its_legs_to_completion(vehicle, tmp_path):
+    """A QGC WPL 110 square (take off, 1.5 m/s, two waypoints 3 m out, back, land)."""
+    path = tmp_path / "square.waypoints"
+    path.write_text(square_wpl())
+    summary = tmp_path / "summary.json"
+    r = gs("mission", "fly", path, "--arm", "--no-log", "--json", summary, *vehicle.args,
+           timeout=150)
+    print(r.stdout[-3000:])
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr
+    assert "mission square.waypoints: 6 items uploaded" in r.stdout
+    assert "mission COMPLETE" in r.stdout and "item 4/6 WAYPOINT" in r.stdout
+    # it went round the square: 3 m north, then 3 m east of that, and landed at home
+    truth = vehicle.pair.recorder.truth
+    p = np.array([m.p_W for m in truth])
+    assert p[:, 1].max() == pytest.approx(3.0, abs=0.3)  # north (ENU y)
+    assert p[:, 0].max() == pytest.approx(3.0, abs=0.3)  # east
+    assert p[:, 2].max() == pytest.approx(2.5, abs=0.3)
+    assert np.hypot(*p[-1, :2]) < 0.3 and p[-1, 2] < 0.1
+
+
+def test_a_mission_the_vehicle_refuses_exits_1_with_its_reason(vehicle, tmp_path):
+    """The file is fine, the vehicle says no (a speed beyond MPC_XY_VEL_MAX): exit 1 with
+    the vehicle's reason, and the stored mission is the one before."""
+    good = tmp_path / "square.plan"
+    good.write_text(json.dumps(square_plan()))
+    assert gs("mission", "upload", good, *vehicle.args, timeout=60).returncode == 0
+    items = square_items()
+    items[1] = simple(178, 2, [1, 100.0, -1, 0, 0, 0, 0])  # 100 m/s
+    bad = tmp_path / "wide.plan"
+    bad.write_text(json.dumps(qgc_plan(items)))
+    r = gs("mission", "upload", bad, *vehicle.args, timeout=60)
+    assert r.returncode == 1, r.stdout + r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("groundstation mission: mission refused: "
+                                                   "INVALID_PARAM2"), r.stderr
+    assert "MPC_XY_VEL_MAX" in lines[0], lines[0]  # the reason's last STATUSTEXT chunk
+    down = tmp_path / "down.plan"
+    assert gs("mission", "download", down, *vehicle.args, timeout=60).returncode == 0
+    assert keys(mfiles.read(down).items) == keys(mfiles.read(good).items)
