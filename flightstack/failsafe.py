@@ -91,6 +91,11 @@ def nmpc_rule(fallback_after: int, fallback_recover: int) -> Rule:
                 leave_after=int(fallback_recover), in_steps=True)
 
 
+def sim_rule() -> Rule:
+    """SIM_LOST: stop commanding and disarm at once; cleared when a simulator is back."""
+    return Rule(Condition.SIM_LOST, Action.STOP)
+
+
 def policy(*, nav_dll_act: int, com_fail_act_t: float, fallback_after: int = 1,
            fallback_recover: int = 1) -> dict[Condition, Rule]:
     """The rules, from the parameters (commander: NAV_DLL_ACT, COM_FAIL_ACT_T; cascade:
@@ -107,7 +112,7 @@ def policy(*, nav_dll_act: int, com_fail_act_t: float, fallback_after: int = 1,
         Condition.GCS_LOST: gcs,
         Condition.OFFBOARD_LOST: Rule(Condition.OFFBOARD_LOST, Action.HOLD,
                                       clear_on_recovery=False),
-        Condition.SIM_LOST: Rule(Condition.SIM_LOST, Action.STOP),
+        Condition.SIM_LOST: sim_rule(),
         Condition.NMPC_FAILED: nmpc_rule(fallback_after, fallback_recover),
     }
 

@@ -34,10 +34,12 @@ import numpy as np
 
 from flightstack.control.registry import CONTROLLERS, make_controller
 from flightstack.control.types import Measurement
+from flightstack.failsafe import Action, Condition, FailsafeState, Vehicle, sim_rule
 from flightstack.params import FlightParams
 from protocols import mavlink as mav
 from protocols import messages as msgs
 from protocols import zenoh_link as zl
+from protocols.mavlink_enums import MavSeverity
 from protocols.wait import Waiter
 
 log = logging.getLogger("flightstack")
@@ -178,6 +180,7 @@ class FlightNode:
         self._period_us = round(1e6 * self.inner_period_s)  # the next sample's time_usec step
         self.nmpc_period_s = 1.0 / params.cascade.nmpc_rate_hz
         self.stats = NodeStats()
+        self._failsafe = FailsafeState({Condition.SIM_LOST: sim_rule()})
         self.stop = threading.Event()
         # The ground truth is checked and kept raw (it is not used for control, and
         # unpacking it would cost time on the critical path).
@@ -217,17 +220,27 @@ class FlightNode:
         return None
 
     def _sim_lost(self) -> None:
-        """Forget the lost simulator: a fresh framer, the vehicle disarmed and told."""
+        """Forget the lost simulator: a fresh framer; then the failsafe policy's SIM_LOST
+        rule (flightstack/failsafe.py): STOP, i.e. the vehicle disarmed and told."""
         self.link = self._new_link()
+        t_lost = self._last_t
         self._last_t = -1.0
         self._pose = None
         self.controller.reset()
         self.controller.prepare(0.0)
-        if self.commander is not None:
-            if self.commander.snapshot().armed:
+        armed = self.commander is not None and self.commander.snapshot().armed
+        d = self._failsafe.step(t_lost, Condition.SIM_LOST, True,
+                                Vehicle(armed=armed, flying=armed))
+        if d.action is Action.STOP and self.commander is not None:
+            if armed:
                 self.commander.arm(False, force=True)
-            self.commander.report(2, "Simulator link lost: stopped commanding, disarmed; "
-                                     "waiting for the simulator")
+            self.commander.report(MavSeverity.CRITICAL, "Simulator link lost: stopped "
+                                  "commanding, disarmed; waiting for the simulator")
+
+    def _sim_back(self) -> None:
+        self._failsafe.step(0.0, Condition.SIM_LOST, False, Vehicle(armed=False, flying=False))
+        if self.commander is not None:
+            self.commander.report(MavSeverity.INFO, "Simulator link regained")
 
     def _on_odometry(self, m) -> None:
         """Hold the pose delivered (the next IMU sample's step uses it)."""
@@ -385,8 +398,7 @@ class FlightNode:
                 conn = self._connect()
                 if conn is None:
                     return 0 if self.stop.is_set() else EXIT_SIM_LOST
-                if self.commander is not None:
-                    self.commander.report(6, "Simulator link regained")
+                self._sim_back()
         finally:
             if self._build is not None:  # let a compile finish (its scratch files)
                 self._build.done.wait(10.0)
@@ -440,7 +452,7 @@ class FlightNode:
             self._params_dirty = False  # until the next accepted set
             log.error("parameters not applied: controller %s not built (%s)", b.name, b.error)
             if self.commander is not None:
-                self.commander.report(3, f"Parameters not applied: {b.error}"[:200])
+                self.commander.report(MavSeverity.ERROR, f"Parameters not applied: {b.error}"[:200])
             return
         new = b.controller
         if controller_inputs(new, b.params) != controller_inputs(new, self.params):
