@@ -11,9 +11,10 @@ time it was *taken*; the flight stack steps on the IMU every sample and uses the
 newest pose delivered (docs/decisions.md, "Sensing profiles"). The in-process closed
 loop (bench.closed_loop) composes the same feed the same way.
 
-Frame 0 (the sample at t = 0) is delivered at once as well: a run starts from a
-state the feed has been measuring, and without it the flight stack would have no
-pose for the first L samples. Every later frame is exactly L samples late.
+The first sample's frame (t = 0 in a run) is delivered at once as well: a run
+starts from a state the feed has been measuring, and without it the flight stack
+would have no pose for the first L samples. Every later frame is exactly L samples
+late.
 """
 
 from __future__ import annotations
@@ -29,8 +30,9 @@ def _ratio(x: float) -> Fraction:
 class PoseFeed:
     """Which samples a frame is taken at and when each is delivered.
 
-    :meth:`push` is called once per sample, in order, with that sample's frame (any
-    object); it returns the frame delivered at that sample, or None when none is.
+    :meth:`push` is called once per sample sensed, in order, with that sample's frame
+    (any object); it returns the frame delivered at that sample, or None when none is.
+    Samples nobody sensed (a simulation advanced without sampling) take no frame.
     """
 
     def __init__(self, sample_rate_hz: float, pose_rate_hz: float, latency_samples: int):
@@ -43,7 +45,7 @@ class PoseFeed:
         self._num, self._den = r.numerator, r.denominator
         self.every_sample = r == 1 and self.latency == 0
         self._queue: deque = deque()  # (sample index taken, frame)
-        self._next = 0  # the sample index push expects
+        self._last = -1  # the last sample index pushed
 
     def takes(self, j: int) -> bool:
         """Is a frame taken at sample j (the first sample at or after a frame tick)?"""
@@ -51,14 +53,13 @@ class PoseFeed:
 
     def push(self, j: int, frame):
         """Sample j's frame in; the frame delivered at sample j out (or None)."""
-        if j != self._next:
-            raise ValueError(f"sample {j} pushed, expected sample {self._next} (once each, "
-                             "in order)")
-        self._next = j + 1
-        if self.every_sample:
-            return frame
-        if j == 0:
-            return frame  # the starting frame, at once (the module's docstring)
+        if j <= self._last:
+            raise ValueError(f"sample {j} pushed after sample {self._last} (each sample "
+                             "once, in order)")
+        first = self._last < 0
+        self._last = j
+        if self.every_sample or first:
+            return frame  # the first is the starting frame, at once (module docstring)
         if self.takes(j):
             self._queue.append((j, frame))
         q = self._queue

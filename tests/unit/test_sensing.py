@@ -139,11 +139,17 @@ def test_120_hz_on_the_500_hz_grid_is_6_frames_every_25_samples_4_or_5_apart():
 
 def test_the_feed_takes_each_sample_once_in_order():
     feed = PoseFeed(500.0, 120.0, 5)
-    feed.push(0, "a")
-    with pytest.raises(ValueError, match="expected sample 1"):
+    assert feed.push(0, "a") == "a"
+    with pytest.raises(ValueError, match="sample 0 pushed after sample 0"):
         feed.push(0, "a")
-    with pytest.raises(ValueError, match="expected sample 1"):
-        feed.push(2, "b")
+    # a sample nobody sensed takes no frame: 9 is taken, 5 (skipped) is not delivered
+    assert [feed.push(j, j) for j in (1, 2, 3, 4, 6, 7, 8, 9, 10)] == [None] * 9
+    assert feed.push(14, 14) == 9
+    with pytest.raises(ValueError, match="sample 12 pushed after sample 14"):
+        feed.push(12, 12)
+    # the first sample sensed is delivered at once, whatever its index
+    late = PoseFeed(500.0, 120.0, 5)
+    assert late.push(1000, "x") == "x" and late.push(1001, "y") is None
     with pytest.raises(ValueError):
         PoseFeed(500.0, 600.0, 0)
     with pytest.raises(ValueError):
