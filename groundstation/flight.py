@@ -202,6 +202,19 @@ def _align(t_src: np.ndarray, v_src: np.ndarray, t_dst: np.ndarray) -> np.ndarra
     return out
 
 
+def readable_file(path: str | Path, what: str) -> Path:
+    """``path`` as a Path if it is a non-empty file, else LogError naming it (``what``:
+    the kind of log expected, for the message)."""
+    p = Path(path)
+    if not p.exists():
+        raise LogError(f"{p}: no such file")
+    if not p.is_file():
+        raise LogError(f"{p}: not a file")
+    if p.stat().st_size == 0:
+        raise LogError(f"{p}: empty file, not {what}")
+    return p
+
+
 def load_rrd(path: str | Path) -> Flight:
     """Read an ``.rrd`` written by :class:`RrdLogger` (or :func:`groundstation.tlog.tlog_to_rrd`).
 
@@ -209,13 +222,7 @@ def load_rrd(path: str | Path) -> Flight:
     file, or has no ``plots/position`` series. A file whose writer was killed (no
     footer) is read all the same, ``Flight.finalised`` False.
     """
-    p = Path(path)
-    if not p.exists():
-        raise LogError(f"{p}: no such file")
-    if not p.is_file():
-        raise LogError(f"{p}: not a file")
-    if p.stat().st_size == 0:
-        raise LogError(f"{p}: empty file, not a Rerun .rrd")
+    p = readable_file(path, "a Rerun .rrd")
     finalised = True
     try:
         with warnings.catch_warnings(record=True) as caught:

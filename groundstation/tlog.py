@@ -121,15 +121,9 @@ def read_tlog(path: str | Path, *, sysid: int | None = None,
     :class:`~groundstation.flight.LogError` naming the file when it is missing, empty,
     holds no MAVLink frames, or no LOCAL_POSITION_NED of the vehicle.
     """
-    from .flight import Flight, LogError
+    from .flight import Flight, LogError, readable_file
 
-    p = Path(path)
-    if not p.exists():
-        raise LogError(f"{p}: no such file")
-    if not p.is_file():
-        raise LogError(f"{p}: not a file")
-    if p.stat().st_size == 0:
-        raise LogError(f"{p}: empty file, not a MAVLink .tlog")
+    p = readable_file(path, "a MAVLink .tlog")
     try:
         mlog = mavutil.mavlink_connection(str(p), notimestamps=False, robust_parsing=True)
     except Exception as exc:  # noqa: BLE001
