@@ -25,6 +25,7 @@ count), ``n_failed`` and ``failed`` (every seed failed), and ``sensing`` too.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import math
 import multiprocessing
@@ -91,10 +92,14 @@ def grid(controllers) -> list[tuple[str, str, float, float]]:
 
 
 def tasks(controllers, seeds: int, duration_s: float | None = None,
-          sensing: str | None = None) -> list[dict]:
+          sensing: str | None = None, profile=None, seed0: int = 0) -> list[dict]:
+    """The grid's runs: seeds seed0 .. seed0 + seeds - 1, the sensing profile
+    ``sensing`` of sitl/sim.toml, or, with ``profile`` (a SensingProfile, e.g. another
+    noise scale for a fit or a sweep), that profile under the name ``sensing``."""
+    prof = None if profile is None else dataclasses.asdict(profile)
     return [{"controller": c, "scenario": s, "mass_kg": m, "height_m": h, "seed": k,
-             "duration_s": duration_s, "sensing": sensing}
-            for (c, s, m, h) in grid(controllers) for k in range(seeds)]
+             "duration_s": duration_s, "sensing": sensing, "profile": prof}
+            for (c, s, m, h) in grid(controllers) for k in range(seed0, seed0 + seeds)]
 
 
 def _clean(v):
@@ -110,11 +115,17 @@ def _clean(v):
 
 def _run_cell(task: dict) -> dict:
     """One closed-loop run of the grid (in a worker process)."""
+    from sitl.config import SensingProfile, load_sim_params
+
     from .closed_loop import run
 
+    sp = None
+    if task.get("profile") is not None:  # a profile made in code, by value
+        sp = load_sim_params().with_sensing(task["sensing"],
+                                            SensingProfile(**task["profile"]))
     res = run(task["controller"], task["scenario"], task["mass_kg"], task["height_m"],
               payload=True, seed=task["seed"], duration_s=task["duration_s"],
-              sensing=task.get("sensing"))
+              sensing=task.get("sensing"), sim_params=sp)
     row = {k: _clean(res.get(k)) for k in _KEEP}
     row["aggregate"] = False
     row["paper"] = paper_value(task["controller"], task["scenario"], task["mass_kg"],

@@ -161,6 +161,17 @@ def test_the_sensing_profile_reaches_every_run_and_row(tmp_path, monkeypatch):
     assert agg["mocap"]["mean"] == 2.0 and agg["paper"]["mean"] == 9.0
 
 
+def test_a_profile_made_in_code_goes_to_the_workers_by_value():
+    from sitl.config import SensingProfile
+
+    t = tables.tasks(["l1"], seeds=2, duration_s=0.2, sensing="x4",
+                     profile=SensingProfile(4.0, 500.0, 0.0), seed0=100)
+    assert len(t) == 24 and sorted({x["seed"] for x in t}) == [100, 101]
+    assert t[0]["profile"] == {"noise_scale": 4.0, "pose_rate_hz": 500.0, "latency_s": 0.0}
+    row = tables._run_cell(t[0])
+    assert row["sensing"] == "x4" and row["noise_scale"] == 4.0 and row["seed"] == 100
+
+
 def test_a_run_cell_row_carries_its_profile():
     row = tables._run_cell({"controller": "dca", "scenario": "static", "mass_kg": 0.2,
                             "height_m": 0.2, "seed": 0, "duration_s": 0.2, "sensing": "paper"})
