@@ -9,10 +9,13 @@ cells, seeds 0..N-1) is flown with that profile, made in code by value. The
 objective is the mean over the fitted cells of (log ours - log paper)^2, every
 controller at once, so the fit favours none of them; ``log_rms_residual`` is its
 square root. The paper's failed cells (NMRAC, dynamic, m_P = 0.5 kg) are not
-fitted, and a cell where our run failed (every seed failed) is reported with
+fitted, and a cell where our run failed (any seed) is reported with
 ``ours`` "failed" and not fitted either (the mean over the cells fitted, not the
-sum, so that a cell dropping out does not make an s look better by itself). With
-N > 1 seeds a cell's value is the mean over the seeds that did not fail.
+sum). An s is ranked first by how many cells it fits, then by the objective: an s
+where more of our runs fail never beats one where fewer do, so the fit cannot win
+by making a controller fail out of the comparison (a first run, --seeds 3, ranked
+by the objective alone, picked s = 30 where every NMRAC run diverged). With
+N > 1 seeds a cell's value is the mean over the seeds, "failed" if any seed failed.
 
 The search is bounded and 1-D in log s on [lo, hi]: a coarse grid of ``coarse``
 points evenly spaced in log s, then golden-section search between the best coarse
@@ -82,18 +85,18 @@ def fit(evaluate: Callable[[float], dict], paper: dict, lo: float = 1.0, hi: flo
     seen: dict[float, tuple[float, int, dict]] = {}
     order: list[float] = []
 
-    def f(x: float) -> float:  # x = log s
+    def f(x: float) -> tuple[int, float]:  # x = log s; rank: more cells fitted, then J
         s = float(math.exp(x))
         if s not in seen:
             ours = evaluate(s)
             j, n = objective(ours, paper)
             seen[s] = (j, n, ours)
             order.append(s)
-        return seen[s][0]
+        return (-seen[s][1], seen[s][0])
 
     xs = np.linspace(math.log(lo), math.log(hi), coarse)
     js = [f(x) for x in xs]
-    i = int(np.argmin(js))
+    i = min(range(coarse), key=lambda k: js[k])
     a, b = xs[max(i - 1, 0)], xs[min(i + 1, coarse - 1)]
     # golden section on [a, b]; the best coarse point is inside (or at an end)
     c, d = b - GOLDEN * (b - a), a + GOLDEN * (b - a)
@@ -115,10 +118,11 @@ def fit(evaluate: Callable[[float], dict], paper: dict, lo: float = 1.0, hi: flo
             else:
                 fd = f(d)
     if refine >= 1:  # last: the vertex of the parabola through the best and its neighbours
-        v = _vertex([(math.log(s), seen[s][0]) for s in seen])
+        nmax = max(seen[s][1] for s in seen)
+        v = _vertex([(math.log(s), seen[s][0]) for s in seen if seen[s][1] == nmax])
         if v is not None:
             f(v)
-    best = min(seen, key=lambda s: (seen[s][0], s))
+    best = min(seen, key=lambda s: (-seen[s][1], seen[s][0], s))
     j, n, ours = seen[best]
     res = residuals(ours, paper)
     cells = []
@@ -129,8 +133,15 @@ def fit(evaluate: Callable[[float], dict], paper: dict, lo: float = 1.0, hi: flo
                       "ours": o if _ok(o) else tables.FAILED,
                       "paper": p if _ok(p) else tables.FAILED,
                       "log_residual": res.get(cell), "fitted": cell in res})
+    by_ctrl = {}
+    for ctrl in dict.fromkeys(c[0] for c in paper):
+        r = [v for c, v in res.items() if c[0] == ctrl]
+        by_ctrl[ctrl] = ({"n_fitted": len(r), "mean_log_residual": float(np.mean(r)),
+                          "log_rms_residual": float(np.sqrt(np.mean(np.square(r))))}
+                         if r else {"n_fitted": 0, "mean_log_residual": None,
+                                    "log_rms_residual": None})
     return {"scale": best, "log_rms_residual": math.sqrt(j) if math.isfinite(j) else None,
-            "n_fitted": n, "cells": cells,
+            "n_fitted": n, "cells": cells, "by_controller": by_ctrl,
             "evaluations": [{"scale": s, "log_rms_residual": math.sqrt(seen[s][0])
                              if math.isfinite(seen[s][0]) else None, "n_fitted": seen[s][1]}
                             for s in order]}
@@ -157,13 +168,14 @@ def _vertex(points: list[tuple[float, float]]) -> float | None:
 
 
 def cell_values(rows: list[dict]) -> dict[Cell, float | str]:
-    """{cell: mean of the table's metric over the seeds that did not fail, or "failed"}."""
+    """{cell: mean of the table's metric over the seeds, or "failed" if any seed failed
+    (a mean over the survivors would flatter the cell; the failures are listed)}."""
     by: dict[Cell, list] = {}
     for r in rows:
         c = (r["controller"], r["scenario"], r["mass_kg"], r["height_m"])
         by.setdefault(c, []).append(None if r["failed"] else r[tables.METRIC[r["scenario"]]])
-    return {c: (float(np.mean([v for v in vs if v is not None]))
-                if any(v is not None for v in vs) else tables.FAILED) for c, vs in by.items()}
+    return {c: (float(np.mean(vs)) if all(v is not None for v in vs) else tables.FAILED)
+            for c, vs in by.items()}
 
 
 class GridEvaluator:
@@ -231,6 +243,10 @@ def print_result(res: dict) -> None:
     print(f"\nfitted noise scale s = {res['scale']:.4g}: log RMS residual "
           f"{res['log_rms_residual']:.4f} over {res['n_fitted']} cells")
     print_table(body, head)
+    for ctrl, b in res["by_controller"].items():
+        if b["n_fitted"]:
+            print(f"  {ctrl}: mean log(ours/paper) {b['mean_log_residual']:+.3f}, "
+                  f"RMS {b['log_rms_residual']:.3f} over {b['n_fitted']} cells")
     print("\nevaluations (s, log RMS residual, cells fitted):")
     for e in res["evaluations"]:
         print(f"  s = {e['scale']:8.4g}  {e['log_rms_residual']:.4f}  {e['n_fitted']}")

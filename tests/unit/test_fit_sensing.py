@@ -89,6 +89,8 @@ def test_the_fit_recovers_s_over_the_whole_grid_with_the_papers_failures_left_ou
     out = {(c["controller"], c["scenario"], c["mass_kg"], c["height_m"]): c
            for c in res["cells"]}
     assert len(out) == 36
+    assert res["by_controller"]["nmrac"]["n_fitted"] == 9
+    assert abs(res["by_controller"]["dca"]["mean_log_residual"]) < 0.02
     for c in failed_in_paper:
         assert out[c]["paper"] == tables.FAILED and not out[c]["fitted"]
         assert out[c]["log_residual"] is None
@@ -126,13 +128,13 @@ def test_the_objective_is_the_mean_squared_log_residual():
     assert fs.objective({}, paper) == (math.inf, 0)
 
 
-def test_cell_values_average_the_seeds_that_did_not_fail():
+def test_cell_values_average_the_seeds_and_a_failed_seed_fails_the_cell():
     def row(seed, v, failed=False):
         return {"controller": "dca", "scenario": "static", "mass_kg": 0.2, "height_m": 0.2,
                 "seed": seed, "mae_v_cm_s": v, "failed": failed}
     assert fs.cell_values([row(0, 1.0), row(1, 3.0)]) == {("dca", "static", 0.2, 0.2): 2.0}
     assert fs.cell_values([row(0, 1.0), row(1, None, True)]) == {
-        ("dca", "static", 0.2, 0.2): 1.0}
+        ("dca", "static", 0.2, 0.2): "failed"}
     assert fs.cell_values([row(0, None, True)]) == {("dca", "static", 0.2, 0.2): "failed"}
 
 
@@ -141,3 +143,19 @@ def test_cli_refuses_a_bad_bracket(capsys):
         fs.parse_args(["--lo", "5", "--hi", "2", "--json", "x.json"])
     assert e.value.code == 2
     assert "--lo" in capsys.readouterr().err
+
+
+def test_an_s_where_more_runs_fail_never_wins():
+    """Dropping a badly matched controller by making it fail must not look like a fit."""
+    cells = tables.grid(tables.DEFAULT_CONTROLLERS)
+    model = _model(cells, 2)
+    paper = {c: (v * 3.0 if c[0] == "nmrac" else v) for c, v in model(S_TRUE).items()}
+
+    def evaluate(s):  # nmrac matches badly everywhere and fails above s = 10
+        out = model(s)
+        if s > 10.0:
+            out.update({c: tables.FAILED for c in out if c[0] == "nmrac"})
+        return out
+
+    res = fs.fit(evaluate, paper)
+    assert res["n_fitted"] == 36 and res["scale"] <= 10.0
