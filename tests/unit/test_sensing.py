@@ -26,13 +26,13 @@ def test_the_shipped_profiles():
     # mocap: today's levels, the pose every sample, no latency
     assert prof["mocap"] == SensingProfile(1.0, FS, 0.0)
     assert prof["mocap"].sensors(SP.sensors) == SP.sensors
-    # paper: the same feed, the four state sigmas scaled together (provisional x10)
+    # paper: the same feed, the four state sigmas scaled together (fitted, bench.fit_sensing)
     paper = prof["paper"]
     assert (paper.pose_rate_hz, paper.latency_s) == (FS, 0.0)
-    assert paper.noise_scale == 10.0
+    assert paper.noise_scale == 20.08
     scaled = paper.sensors(SP.sensors)
     for name in STATE_SIGMAS:
-        assert getattr(scaled, name) == pytest.approx(10.0 * getattr(SP.sensors, name))
+        assert getattr(scaled, name) == pytest.approx(20.08 * getattr(SP.sensors, name))
     assert scaled.sigma_accel_m_s2 == SP.sensors.sigma_accel_m_s2  # not a state sigma
     # the latency variant: 120 Hz, 10 ms = 5 samples, today's noise
     lat = prof["mocap-120hz-10ms"]
@@ -41,7 +41,7 @@ def test_the_shipped_profiles():
 
 
 def test_a_profile_is_picked_by_name_and_an_unknown_name_is_refused():
-    assert load_sim_params(sensing="paper").sensing_profile.noise_scale == 10.0
+    assert load_sim_params(sensing="paper").sensing_profile.noise_scale == 20.08
     assert load_sim_params(sensing="paper").sensors == SP.sensors  # the base stays
     with pytest.raises(ConfigError, match=r"^--sensing: 'nope' is not a sensing profile "
                                           r"\(sensing.profiles: mocap, "):

@@ -175,7 +175,7 @@ def test_a_profile_made_in_code_goes_to_the_workers_by_value():
 def test_a_run_cell_row_carries_its_profile():
     row = tables._run_cell({"controller": "dca", "scenario": "static", "mass_kg": 0.2,
                             "height_m": 0.2, "seed": 0, "duration_s": 0.2, "sensing": "paper"})
-    assert row["sensing"] == "paper" and row["noise_scale"] == 10.0
+    assert row["sensing"] == "paper" and row["noise_scale"] == 20.08
     assert row["pose_rate_hz"] == 500.0 and row["latency_s"] == 0.0
 
 
