@@ -185,19 +185,23 @@ def show(path: str | Path, *, headless: bool, keep_open: bool = False,
         opened = _with_layout(rrd, rbl, Path(tmp.name) / rrd.name)
     v = Viewer(rerun_binary(), [str(opened)], headless=headless,
                window_size=WINDOW_SIZE if headless else None)
+    # the viewer streams a file in lazily: the copy it was given (a killed log's, with
+    # the layout merged in) goes when the viewer does
+    v.on_close.append(tmp.cleanup)
+    ok = False
     try:
         try:
             v.start()
             shown = _check(v, flight, t_imp, rec, load_timeout_s)
-            shown.layout_from = "file" if rbl is None else str(rbl)
-            shown.viewer = v if keep_open else None
-            return shown
         except ViewerError as exc:
             raise ReplayError(f"the viewer did not load {rrd}: {exc}", exit_code=1) from None
+        shown.layout_from = "file" if rbl is None else str(rbl)
+        shown.viewer = v if keep_open else None
+        ok = True
+        return shown
     finally:
-        if not keep_open:
+        if not (ok and keep_open):  # a failed show never leaves a viewer behind
             v.close()
-        tmp.cleanup()
 
 
 def _with_layout(rrd: Path, rbl: Path, out: Path) -> Path:

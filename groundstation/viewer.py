@@ -135,6 +135,9 @@ class Viewer:
         self._out: _Reader | None = None
         self._id = 0
         self.endpoint: str | None = None
+        #: called once by :meth:`close`, after both processes ended (e.g. removing the
+        #: files the viewer was given, which it may still be reading until then)
+        self.on_close: list = []
 
     # --- processes --------------------------------------------------------------------
 
@@ -216,6 +219,9 @@ class Viewer:
                     p.stdin.close()
                 except OSError:
                     pass
+        hooks, self.on_close = self.on_close, []
+        for hook in hooks:
+            hook()
 
     def __enter__(self) -> Viewer:
         return self.start()
